@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 import rtw_drive
-from rtw_drive.commonroad import CommonRoadImportError, load_commonroad
+from rtw_drive.scenes.commonroad import CommonRoadImportError, load_commonroad
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_DATA = ROOT.parent / "shared" / "data" / "commonroad"

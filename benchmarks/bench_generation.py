@@ -6,8 +6,8 @@ of this process. On a shared machine the wall-clock figure includes time spent w
 CPU figure does not (the load average is printed with them); both are the best of ``--repeats`` runs
 (the run least disturbed by other jobs), the median is printed too.
 
-``--compare REV`` also times the generator of a git revision (its ``generator.py``, ``driver.py`` and
-``roads.py``, read with ``git show`` into a temporary package; scene.py and vehicle.py are today's),
+``--compare REV`` also times the generator of a git revision (its generator, ``driver.py`` and ``roads.py``,
+read with ``git show`` into a temporary package; scene.py and vehicle.py are today's),
 interleaved with the current one in chunks of 128 scenes so that both see the same machine load, and
 prints the ratio. It checks that both give the same scenes (``to_dict()`` of the first 64 seeds).
 
@@ -30,6 +30,7 @@ if hasattr(os, "sched_setaffinity"):
 import argparse  # noqa: E402
 import importlib  # noqa: E402
 import json  # noqa: E402
+import re  # noqa: E402
 import shlex  # noqa: E402
 import subprocess  # noqa: E402
 import sys  # noqa: E402
@@ -38,25 +39,38 @@ import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
-from rtw_drive.generator import SUITES, make_scenes, suite_seeds  # noqa: E402
+from rtw_drive.scenes.generator import SUITES, make_scenes, suite_seeds  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 TARGET = 500.0  #: scenes/s on one core (issue 2)
 CHUNK = 128
 
 
+def _git(*args: str) -> str:
+    return subprocess.run(["git", "-C", str(REPO), *args], check=True, capture_output=True, text=True).stdout
+
+
 def _load_revision(rev: str, tmp: Path):
-    """``make_scenes`` of the generator at git revision ``rev`` (a private copy of its three modules)."""
+    """``make_scenes`` of the generator at git revision ``rev`` (a private copy of its modules).
+
+    Works on both layouts: ``envs/rtw_drive/scenes/generator/`` with ``scenes/driver.py`` and ``scenes/roads.py``,
+    and the earlier flat ``envs/rtw_drive/{generator,driver,roads}.py``; scene.py and vehicle.py are today's.
+    """
     pkg = tmp / "rtw_gen_ref"
-    pkg.mkdir()
+    (pkg / "generator").mkdir(parents=True)
     (pkg / "__init__.py").write_text("")
-    for name in ("generator", "driver", "roads"):
-        src = subprocess.run(
-            ["git", "-C", str(REPO), "show", f"{rev}:envs/rtw_drive/{name}.py"], check=True, capture_output=True, text=True
-        ).stdout
-        for mod in ("generator", "driver", "roads"):
-            src = src.replace(f"from rtw_drive.{mod} import", f"from rtw_gen_ref.{mod} import")
-        (pkg / f"{name}.py").write_text(src)
+    packaged = _git("ls-tree", "--name-only", rev, "envs/rtw_drive/scenes/generator/").split()
+    if packaged:
+        files = {f"generator/{Path(path).name}": path for path in packaged if path.endswith(".py")}
+        files |= {f"{name}.py": f"envs/rtw_drive/scenes/{name}.py" for name in ("driver", "roads")}
+    else:
+        (pkg / "generator").rmdir()
+        files = {f"{name}.py": f"envs/rtw_drive/{name}.py" for name in ("generator", "driver", "roads")}
+    for dest, path in files.items():
+        src = _git("show", f"{rev}:{path}")
+        src = re.sub(r"rtw_drive\.(scenes\.)?(generator|driver|roads)\b", r"rtw_gen_ref.\2", src)
+        src = re.sub(r"rtw_drive\.(scene|vehicle)\b", r"rtw_drive.scenes.\1", src)
+        (pkg / dest).write_text(src)
     sys.path.insert(0, str(tmp))
     return importlib.import_module("rtw_gen_ref.generator").make_scenes
 

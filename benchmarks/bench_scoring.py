@@ -5,7 +5,7 @@ policy would produce), full PDMS + EPDMS with tracking:
 
 1. batched throughput (plans/s) with the per-scene caches already built, and the first-call cost of
    building them (per scene);
-2. the per-plan reference scorer (``rtw_drive.reference.reference_score``) on a subset of the same plans,
+2. the per-plan reference scorer (``rtw_drive.scoring.reference.reference_score``) on a subset of the same plans,
    and the speed-up ratio;
 3. peak memory while scoring 4,096 plans at once (tracemalloc peak of that call, and the process's peak
    resident set size);
@@ -39,7 +39,8 @@ import tracemalloc  # noqa: E402
 
 import numpy as np  # noqa: E402
 from rtw_drive import scoring  # noqa: E402
-from rtw_drive.generator import make_scenes, suite_seeds  # noqa: E402
+from rtw_drive.scenes.generator import make_scenes, suite_seeds  # noqa: E402
+from rtw_drive.scoring.batch import _BATCHES  # noqa: E402
 
 PLANS_PER_SCENE = 8
 
@@ -108,10 +109,10 @@ def main(argv: list[str] | None = None) -> None:
     perm = rng.permutation(len(scenes))
     scenes_perm = [scenes[i] for i in perm]
     plans_perm = plans[perm]
-    wall_cold, cpu_cold = _timed(lambda: (scoring._BATCHES.clear(), scoring.score(scenes_perm, plans_perm)), args.repeats)
+    wall_cold, cpu_cold = _timed(lambda: (_BATCHES.clear(), scoring.score(scenes_perm, plans_perm)), args.repeats)
 
     # 2. the per-plan reference on a subset of the same plans
-    from rtw_drive.reference import reference_score
+    from rtw_drive.scoring.reference import reference_score
 
     k = min(args.reference_plans, n_plans)
     flat = plans.reshape(-1, 8, 3)

@@ -14,8 +14,8 @@ pytest.importorskip("commonroad", reason="commonroad-io (extra [commonroad]) is 
 
 import rtw_drive
 from conftest import SHARED_DATA
-from rtw_drive.commonroad import CommonRoadImportError, load_commonroad
-from rtw_drive.scene import N_PAST, N_STATES, Scene
+from rtw_drive.scenes.commonroad import CommonRoadImportError, load_commonroad
+from rtw_drive.scenes.scene import N_PAST, N_STATES, Scene
 
 CR_DIR = os.path.join(SHARED_DATA, "commonroad")
 if not os.path.isdir(CR_DIR):

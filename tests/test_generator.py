@@ -12,11 +12,11 @@ import numpy as np
 import pytest
 import shapely
 from rtw_drive import Scene
-from rtw_drive.driver import DriverStyle, drive
-from rtw_drive.generator import SCENE_SHARES, SCENE_TYPES, SUITES, make_scene, make_scenes, suite_seeds
-from rtw_drive.roads import Polyline, build_intersection, build_merge, build_road, hermite_connector
-from rtw_drive.scene import DT, LIGHT_GREEN, LIGHT_RED, N_STATES
-from rtw_drive.vehicle import EGO_FRONT, EGO_REAR, EGO_WIDTH
+from rtw_drive.scenes.driver import DriverStyle, drive
+from rtw_drive.scenes.generator import SCENE_SHARES, SCENE_TYPES, SUITES, make_scene, make_scenes, suite_seeds
+from rtw_drive.scenes.roads import Polyline, build_intersection, build_merge, build_road, hermite_connector
+from rtw_drive.scenes.scene import DT, LIGHT_GREEN, LIGHT_RED, N_STATES
+from rtw_drive.scenes.vehicle import EGO_FRONT, EGO_REAR, EGO_WIDTH
 from shapely.geometry import Polygon
 
 N_SAMPLE = 160
@@ -100,7 +100,7 @@ def test_same_suite_and_seed_give_identical_scenes():
 def test_identical_in_a_fresh_process():
     """No dependence on hash randomisation or process state: a fresh interpreter builds the same bytes."""
     code = (
-        "import hashlib, json; from rtw_drive.generator import make_scenes; "
+        "import hashlib, json; from rtw_drive.scenes.generator import make_scenes; "
         "print(hashlib.sha256(json.dumps([s.to_dict() for s in make_scenes('navhard', [20000, 20001, 20002])], "
         "sort_keys=True).encode()).hexdigest())"
     )
@@ -286,7 +286,7 @@ def test_ego_history_consistent(navtest_sample):
 
 
 def _human_comfort_ok(scene: Scene) -> bool:
-    from rtw_drive.metrics.comfort import comfort
+    from rtw_drive.scoring.metrics.comfort import comfort
 
     hs = scene.human_states
     acc = np.gradient(hs[:, 3], DT)
@@ -479,8 +479,8 @@ def test_polyline_single_segment_matches_the_general_path():
 
 def test_fast_helpers_equal_numpy():
     # the generator's replacements of np.gradient and of a sliding-window minimum give identical values
-    from rtw_drive.driver import _window_min
-    from rtw_drive.roads import _gradient
+    from rtw_drive.scenes.driver import _window_min
+    from rtw_drive.scenes.roads import _gradient
 
     rng = np.random.default_rng(1)
     for n in (2, 3, 17, 41):

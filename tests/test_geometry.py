@@ -3,7 +3,9 @@
 import numpy as np
 import pytest
 import shapely
-from rtw_drive.geometry import (
+from rtw_drive.scenes.scene import Lane
+from rtw_drive.scenes.vehicle import EGO_FRONT, EGO_LENGTH, EGO_REAR, EGO_WIDTH
+from rtw_drive.scoring.geometry import (
     EGO_CENTER_OFFSET,
     EGO_RADIUS,
     MASK_IN,
@@ -23,8 +25,6 @@ from rtw_drive.geometry import (
     relative_angle,
     wrap_angle,
 )
-from rtw_drive.scene import Lane
-from rtw_drive.vehicle import EGO_FRONT, EGO_LENGTH, EGO_REAR, EGO_WIDTH
 
 
 def test_wrap_angle_range():

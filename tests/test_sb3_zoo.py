@@ -51,7 +51,7 @@ def test_zoo_trains_grpo_on_cartpole(tmp_path, monkeypatch) -> None:
 
 
 def test_zoo_trains_grpo_on_rtw_drive(tmp_path, monkeypatch) -> None:
-    pytest.importorskip("rtw_drive.generator", reason="rtw_drive's scene generator (H-gen) is not available yet")
+    pytest.importorskip("rtw_drive.scenes.generator", reason="rtw_drive's scene generator (H-gen) is not available yet")
     module = _load_example()
     monkeypatch.setattr(sys, "argv", [EXAMPLE])
     module.main(["--algo", "grpo", "--env", "rtw_drive/Train-v0", "-n", "64", "-f", str(tmp_path), "--seed", "0",

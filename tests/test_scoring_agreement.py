@@ -1,4 +1,4 @@
-"""The fast scorer (``rtw_drive.score``) and the per-plan reference (``rtw_drive.reference``) agree.
+"""The fast scorer (``rtw_drive.score``) and the per-plan reference (``rtw_drive.scoring.reference``) agree.
 
 More than 500 (scene, plan) pairs: generated navtest scenes (``rtw_drive.make_scenes``) plus a few
 hand-built signalised intersections, each with near-human plans and with plans built deliberately to
@@ -9,8 +9,8 @@ continuous ones (EP, PDMS, EPDMS, progress, distances) to 1e-9.
 import numpy as np
 import pytest
 import rtw_drive
-from rtw_drive.reference import reference_score_batch
 from rtw_drive.scoring import score_flat
+from rtw_drive.scoring.reference import reference_score_batch
 from rtw_drive.testing import (
     add_agent,
     collision_plan,

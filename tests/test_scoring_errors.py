@@ -5,8 +5,8 @@ import re
 import numpy as np
 import pytest
 import rtw_drive
-from rtw_drive.reference import reference_score, reference_score_batch
 from rtw_drive.scoring import SCORE_KEYS, score_flat
+from rtw_drive.scoring.reference import reference_score, reference_score_batch
 from rtw_drive.testing import constant_accel_plan, constant_velocity_plan, straight_road
 
 

@@ -1,14 +1,15 @@
 """Unit tests per sub-score (SCORING.md section 3, 5, 6, 7) on hand-built scenes.
 
 Every scene test runs against both scorers: the fast one (``rtw_drive.score``) and the per-plan
-reference (``rtw_drive.reference``).
+reference (``rtw_drive.scoring.reference``).
 """
 
 import numpy as np
 import pytest
 from rtw_drive import METRIC_KEYS
-from rtw_drive import reference as ref
-from rtw_drive.metrics import comfort as fast_comfort
+from rtw_drive.scenes.vehicle import EGO_FRONT, EGO_REAR
+from rtw_drive.scoring import reference as ref
+from rtw_drive.scoring.metrics import comfort as fast_comfort
 from rtw_drive.testing import (
     IMPLEMENTATIONS,
     add_agent,
@@ -21,7 +22,6 @@ from rtw_drive.testing import (
     set_human_from_plan,
     straight_road,
 )
-from rtw_drive.vehicle import EGO_FRONT, EGO_REAR
 
 STILL = np.zeros((8, 3))
 

@@ -2,10 +2,10 @@
 
 import numpy as np
 import pytest
-from rtw_drive import tracking
-from rtw_drive.geometry import interpolate_plan, wrap_angle
-from rtw_drive.tracking import ACCEL, HEADING, SPEED, STEER, YAW_RATE, X, Y, track, track_reference
-from rtw_drive.vehicle import EGO_WHEELBASE
+from rtw_drive.scenes.vehicle import EGO_WHEELBASE
+from rtw_drive.scoring import tracking
+from rtw_drive.scoring.geometry import interpolate_plan, wrap_angle
+from rtw_drive.scoring.tracking import ACCEL, HEADING, SPEED, STEER, YAW_RATE, X, Y, track, track_reference
 
 DT = 0.1
 

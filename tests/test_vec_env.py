@@ -258,7 +258,7 @@ def test_commonroad_scenes_run_in_the_envs():
     path = os.path.join(SHARED_DATA, "commonroad", "USA_US101-4_1_T-1.xml")
     if not os.path.exists(path):
         pytest.skip(f"CommonRoad data not found at {path}")
-    from rtw_drive.commonroad import load_commonroad
+    from rtw_drive.scenes.commonroad import load_commonroad
 
     scenes = load_commonroad(path, max_queries_per_file=6)
     env = DrivingEnv(scenes=scenes)

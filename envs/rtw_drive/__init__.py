@@ -10,7 +10,7 @@ import importlib
 from typing import Any
 
 from rtw_drive.registration import register_envs
-from rtw_drive.scene import Agent, DrivableArea, EgoState, Lane, Scene, SceneValidationError, TrafficLight
+from rtw_drive.scenes.scene import Agent, DrivableArea, EgoState, Lane, Scene, SceneValidationError, TrafficLight
 
 __version__ = "0.1.0"
 
@@ -22,17 +22,17 @@ METRIC_KEYS: tuple[str, ...] = (
 
 # Public names resolved lazily so that importing rtw_drive stays cheap.
 _LAZY = {
-    "make_scenes": "rtw_drive.generator",
-    "SUITES": "rtw_drive.generator",
-    "suite_seeds": "rtw_drive.generator",
+    "make_scenes": "rtw_drive.scenes.generator",
+    "SUITES": "rtw_drive.scenes.generator",
+    "suite_seeds": "rtw_drive.scenes.generator",
     "score": "rtw_drive.scoring",
     "Scorer": "rtw_drive.scoring",
-    "reference_score": "rtw_drive.reference",
+    "reference_score": "rtw_drive.scoring.reference",
     "evaluate": "rtw_drive.evaluation",
     "DrivingEnv": "rtw_drive.env",
     "DrivingVecEnv": "rtw_drive.vec_env",
     "render_bev": "rtw_drive.render",
-    "load_commonroad": "rtw_drive.commonroad",
+    "load_commonroad": "rtw_drive.scenes.commonroad",
 }
 
 __all__ = [

@@ -32,7 +32,7 @@ from rtw_drive.observation import (
     OBS_KINDS,
     ObservationCache,
 )
-from rtw_drive.scene import N_PLAN, PLAN_DT, Scene
+from rtw_drive.scenes.scene import N_PLAN, PLAN_DT, Scene
 
 PLAN_SHAPE = (N_PLAN, 3)
 _T_PLAN = np.arange(1, N_PLAN + 1, dtype=np.float64) * PLAN_DT
@@ -47,7 +47,7 @@ RewardSpec = str | Callable[[dict[str, np.ndarray]], np.ndarray]
 
 # --------------------------------------------------------------------------------------- suites
 def _generator() -> Any:
-    import rtw_drive.generator as generator
+    import rtw_drive.scenes.generator as generator
 
     return generator
 

@@ -26,8 +26,8 @@ import numpy as np
 
 from rtw_drive.env import ON_INVALID, check_plans, get_store, score_plans
 from rtw_drive.observation import OBS_LAYOUT, OBS_SCALE
-from rtw_drive.scene import N_PLAN, PLAN_DT, PLAN_STEP, Scene
-from rtw_drive.vehicle import EGO_FRONT, EGO_REAR, EGO_WIDTH
+from rtw_drive.scenes.scene import N_PLAN, PLAN_DT, PLAN_STEP, Scene
+from rtw_drive.scenes.vehicle import EGO_FRONT, EGO_REAR, EGO_WIDTH
 
 PDMS_COLUMNS = ("nc", "dac", "ep", "ttc", "comfort", "pdms")
 EPDMS_COLUMNS = ("nc", "dac", "ddc", "tlc", "ep", "ttc", "lk", "hc", "ec", "epdms")

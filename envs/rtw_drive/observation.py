@@ -58,8 +58,8 @@ from typing import Any
 import numpy as np
 import shapely
 
-from rtw_drive.scene import AGENT_KINDS, COMMANDS, Scene
-from rtw_drive.vehicle import EGO_FRONT, EGO_REAR, EGO_WIDTH
+from rtw_drive.scenes.scene import AGENT_KINDS, COMMANDS, Scene
+from rtw_drive.scenes.vehicle import EGO_FRONT, EGO_REAR, EGO_WIDTH
 
 K_AGENTS = 8  #: agents in the vector observation
 AGENT_RANGE = 80.0  #: m, agents further away are left out

@@ -18,4 +18,4 @@ def register_envs() -> None:
             gym.register(id=env_id, entry_point="rtw_drive.env:DrivingEnv", kwargs=kwargs)
     if "rtw_drive/CommonRoad-v0" not in gym.registry:
         # kwargs: paths (file or folder of CommonRoad XML files), plus DrivingEnv's own options
-        gym.register(id="rtw_drive/CommonRoad-v0", entry_point="rtw_drive.commonroad:make_commonroad_env")
+        gym.register(id="rtw_drive/CommonRoad-v0", entry_point="rtw_drive.scenes.commonroad:make_commonroad_env")

@@ -22,8 +22,8 @@ from matplotlib.patches import PathPatch, Polygon
 from matplotlib.path import Path
 
 from rtw_drive.observation import lane_boundaries
-from rtw_drive.scene import Scene
-from rtw_drive.vehicle import EGO_FRONT, EGO_REAR, EGO_WIDTH
+from rtw_drive.scenes.scene import Scene
+from rtw_drive.scenes.vehicle import EGO_FRONT, EGO_REAR, EGO_WIDTH
 
 #: default view (x_min, x_max, y_min, y_max) in metres, ego frame
 DEFAULT_EXTENT = (-20.0, 70.0, -35.0, 35.0)

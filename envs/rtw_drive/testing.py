@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from rtw_drive.scene import (
+from rtw_drive.scenes.scene import (
     AGENT_KINDS,
     DT,
     LIGHT_GREEN,
@@ -510,7 +510,7 @@ IMPLEMENTATIONS = ("fast", "reference")
 
 def score_plans(scene: Scene, plans: np.ndarray, implementation: str = "fast") -> list[dict[str, float]]:
     """Score plans (G, 8, 3) (or one plan (8, 3)) of one scene with the fast scorer (:func:`rtw_drive.score`)
-    or the reference (:func:`rtw_drive.reference.reference_score_batch`): one flat dict of floats per plan."""
+    or the reference (:func:`rtw_drive.scoring.reference.reference_score_batch`): one flat dict of floats per plan."""
     p = np.asarray(plans, dtype=np.float64)
     if p.ndim == 2:
         p = p[None]
@@ -520,7 +520,7 @@ def score_plans(scene: Scene, plans: np.ndarray, implementation: str = "fast") -
         res = score([scene], p[None])
         return [{k: float(np.asarray(v)[0, g]) for k, v in res.items()} for g in range(len(p))]
     if implementation == "reference":
-        from rtw_drive.reference import reference_score_batch
+        from rtw_drive.scoring.reference import reference_score_batch
 
         return reference_score_batch(scene, p)
     raise ValueError(f"implementation must be one of {list(IMPLEMENTATIONS)}, got {implementation!r}")
@@ -535,7 +535,7 @@ def score_plan(scene: Scene, plan: np.ndarray, implementation: str = "fast") -> 
 def collision_plan(scene: Scene, agent_index: int, step: int = 25) -> np.ndarray:
     """(8, 3) ego-frame plan that drives straight at ``scene.agents[agent_index]``'s box centre at ``step``,
     arriving with its front bumper there at that time (constant speed, then on along the same line)."""
-    from rtw_drive.vehicle import EGO_FRONT
+    from rtw_drive.scenes.vehicle import EGO_FRONT
 
     target = scene.world_to_ego(np.asarray(scene.agents[agent_index].states[step, :2]))
     dist = float(np.hypot(*target))

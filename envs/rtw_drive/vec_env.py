@@ -40,7 +40,7 @@ from rtw_drive.env import (
     metrics_rows,
     score_plans,
 )
-from rtw_drive.scene import Scene
+from rtw_drive.scenes.scene import Scene
 
 
 class DrivingVecEnv(VecEnv):

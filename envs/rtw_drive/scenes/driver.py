@@ -27,9 +27,9 @@ from typing import Any
 
 import numpy as np
 
-from rtw_drive.roads import Polyline, _gradient
-from rtw_drive.scene import DT, LIGHT_RED, LIGHT_YELLOW, N_PAST, N_STATES
-from rtw_drive.vehicle import EGO_FRONT, EGO_REAR, EGO_WIDTH
+from rtw_drive.scenes.roads import Polyline, _gradient
+from rtw_drive.scenes.scene import DT, LIGHT_RED, LIGHT_YELLOW, N_PAST, N_STATES
+from rtw_drive.scenes.vehicle import EGO_FRONT, EGO_REAR, EGO_WIDTH
 
 __all__ = ["DriveResult", "DriverStyle", "drive", "sample_style"]
 

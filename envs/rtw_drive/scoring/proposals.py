@@ -28,9 +28,9 @@ from __future__ import annotations
 import numpy as np
 import shapely
 
-from rtw_drive.geometry import EGO_HALF_WIDTH, _offset_polyline, wrap_angle
-from rtw_drive.scene import LIGHT_RED, N_STATES, Scene
-from rtw_drive.vehicle import EGO_FRONT
+from rtw_drive.scenes.scene import LIGHT_RED, N_STATES, Scene
+from rtw_drive.scenes.vehicle import EGO_FRONT
+from rtw_drive.scoring.geometry import EGO_HALF_WIDTH, _offset_polyline, wrap_angle
 
 SPEED_FRACTIONS = (0.2, 0.4, 0.6, 0.8, 1.0)
 LATERAL_OFFSETS = (0.0, 1.0, -1.0)

@@ -27,7 +27,7 @@ simulator uses, vectorised over any number of plans:
    lags on the commands (acceleration time constant 0.2 s, steering-angle time constant 0.05 s); the
    steering angle is clipped to +-pi/3; yaw rate = v tan(steering) / wheelbase.
 
-The initial steering angle is not part of a :class:`~rtw_drive.scene.Scene`; :func:`initial_steering`
+The initial steering angle is not part of a :class:`~rtw_drive.scenes.scene.Scene`; :func:`initial_steering`
 derives it from the yaw rate and speed (atan(wheelbase * yaw_rate / speed), 0 below 0.2 m/s).
 
 State layout of the output (index constants below): x, y, heading, speed, acceleration, yaw rate,
@@ -38,8 +38,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from rtw_drive.geometry import interpolate_plan
-from rtw_drive.vehicle import EGO_WHEELBASE
+from rtw_drive.scenes.vehicle import EGO_WHEELBASE
+from rtw_drive.scoring.geometry import interpolate_plan
 
 X, Y, HEADING, SPEED, ACCEL, YAW_RATE, STEER, STEER_RATE, YAW_ACCEL = range(9)
 N_STATE_FIELDS = 9

@@ -3,7 +3,7 @@
 EC compares this plan with the plan made 0.5 s earlier over their overlap. Both are tracked (the earlier
 one from the ego state 0.5 s ago, see :func:`rtw_drive.scoring.score`), and their comfort signals
 (filtered longitudinal acceleration, jerk magnitude, yaw rate and yaw acceleration, as in
-:mod:`rtw_drive.metrics.comfort`) are compared on the common times: states 0 ... 35 of this plan
+:mod:`rtw_drive.scoring.metrics.comfort`) are compared on the common times: states 0 ... 35 of this plan
 (t = 0 ... 3.5 s) against states 5 ... 40 of the earlier one. EC is 1 only if the root-mean-square
 differences stay within 0.7 m/s^2 (acceleration), 0.5 m/s^3 (jerk), 0.1 rad/s (yaw rate) and 0.1 rad/s^2
 (yaw acceleration). Where no earlier plan exists (a single query), EC = 1 and ``ec_available`` = 0.

@@ -2,7 +2,7 @@
 
 Plain numpy: polylines with arc length, multi-lane straight / curved roads, signalised 4-way
 intersections with lane connectors, and on-ramp merges. Every builder returns a :class:`RoadMap`
-holding :class:`~rtw_drive.scene.Lane` objects, typed drivable polygons and, per lane id, a
+holding :class:`~rtw_drive.scenes.scene.Lane` objects, typed drivable polygons and, per lane id, a
 :class:`Polyline` for fast arc-length interpolation and projection.
 
 Conventions: right-hand traffic; a lane's centreline runs in its driving direction; lateral offsets
@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from rtw_drive.scene import DrivableArea, Lane
+from rtw_drive.scenes.scene import DrivableArea, Lane
 
 try:  # np.interp without its Python wrapper (which only adds a complex-input check): real inputs only
     from numpy._core.multiarray import interp as _interp

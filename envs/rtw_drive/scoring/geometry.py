@@ -34,7 +34,7 @@ import numpy as np
 import shapely
 from scipy import ndimage
 
-from rtw_drive.vehicle import EGO_FRONT, EGO_LENGTH, EGO_REAR, EGO_WIDTH
+from rtw_drive.scenes.vehicle import EGO_FRONT, EGO_LENGTH, EGO_REAR, EGO_WIDTH
 
 #: Distance from the rear axle to the box centre, forward.
 EGO_CENTER_OFFSET = (EGO_FRONT - EGO_REAR) / 2.0
@@ -188,7 +188,7 @@ def lane_polygon(lane) -> shapely.Geometry:
 
 
 def area_polygon(area) -> shapely.Geometry:
-    """Shapely polygon of a :class:`~rtw_drive.scene.DrivableArea` (holes kept, repaired if invalid)."""
+    """Shapely polygon of a :class:`~rtw_drive.scenes.scene.DrivableArea` (holes kept, repaired if invalid)."""
     poly = shapely.Polygon(np.asarray(area.exterior), [np.asarray(h) for h in area.holes])
     if not poly.is_valid:
         poly = shapely.make_valid(poly)

@@ -2,7 +2,7 @@
 
 DAC is 0 if at any of the 41 steps any of the ego's 4 footprint corners lies outside every drivable
 polygon (road, intersection, car park), else 1. The scorer tests the corners against the union of the
-scene's drivable polygons (exact, see :class:`rtw_drive.geometry.GridMask`); a corner exactly on the
+scene's drivable polygons (exact, see :class:`rtw_drive.scoring.geometry.GridMask`); a corner exactly on the
 boundary counts as outside (shapely ``contains``). The per-step flag "off the drivable area" is reused by
 NC and TTC.
 """
