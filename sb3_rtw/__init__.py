@@ -1,6 +1,7 @@
 """sb3-rtw: Run-then-Walk GRPO for Stable-Baselines3.
 
 The algorithm knows nothing of driving: rewards read only the metrics contract (SCORING.md section 8).
+The experiments that run it on rtw_drive (the ``sb3-rtw`` command) live in :mod:`sb3_rtw.experiments`.
 """
 
 from __future__ import annotations
@@ -17,8 +18,8 @@ _LAZY = {
     "TokenTrajectoryPolicy": "sb3_rtw.policies",
     "DiffusionTrajectoryPolicy": "sb3_rtw.policies",
     "StageScheduleCallback": "sb3_rtw.schedule",
-    "Stage": "sb3_rtw.schedule",
-    "Plateau": "sb3_rtw.schedule",
+    "Stage": "sb3_rtw.stages",
+    "Plateau": "sb3_rtw.stages",
     "StageRewardWrapper": "sb3_rtw.wrappers",
     "VecStageRewardWrapper": "sb3_rtw.wrappers",
     "behaviour_cloning": "sb3_rtw.sft",

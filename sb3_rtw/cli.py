@@ -1,11 +1,14 @@
 """The ``sb3-rtw`` command line (also ``python -m sb3_rtw``).
 
 ``sb3-rtw demo [--quick] [--planner gaussian|token|diffusion] [--out runs/demo] [--seed N]``
-    SFT -> Run -> Walk on rtw_drive with the navtest table and figures (:func:`sb3_rtw.demo.run_demo`).
+    SFT -> Run -> Walk on rtw_drive with the navtest table and figures (:func:`sb3_rtw.experiments.demo.run_demo`).
 ``sb3-rtw train --recipe NAME --config FILE.yaml``
-    A recipe's stages with GRPO on rtw_drive, configured by a YAML file (``configs/``).
+    A recipe's stages with GRPO on rtw_drive, configured by a YAML file (``configs/``;
+    :func:`sb3_rtw.experiments.training.train_recipe`).
 ``sb3-rtw eval MODEL.zip --suite navtest``
-    The NAVSIM-format table of a saved model.
+    The NAVSIM-format table of a saved model (:func:`sb3_rtw.experiments.evaluation.evaluate_model`).
+
+Each sub-command imports its experiment module (:mod:`sb3_rtw.experiments`) only when it runs.
 """
 
 from __future__ import annotations
@@ -18,7 +21,7 @@ from typing import Any
 
 
 def _build_parser() -> argparse.ArgumentParser:
-    from sb3_rtw.demo import PLANNERS
+    from sb3_rtw.experiments.common import PLANNERS
 
     parser = argparse.ArgumentParser(prog="sb3-rtw", description="Run-then-Walk GRPO for Stable-Baselines3 on rtw_drive.")
     sub = parser.add_subparsers(dest="command", required=True, metavar="{demo,train,eval}")
@@ -70,24 +73,28 @@ def load_config(path: str) -> dict[str, Any]:
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``sb3-rtw``; returns the exit status."""
     args = _build_parser().parse_args(argv)
-    from sb3_rtw import demo
-
     if args.command == "demo":
+        from sb3_rtw.experiments.demo import DemoConfig, run_demo
+
         overrides: dict[str, Any] = dict(planner=args.planner, out=args.out, seed=args.seed)
         for name in ("run_epochs", "walk_epochs", "rl_scenes", "walk_delta", "threads"):
             if getattr(args, name) is not None:
                 overrides[name] = getattr(args, name)
-        config = demo.DemoConfig.quick(**overrides) if args.quick else demo.DemoConfig(**overrides)
-        demo.run_demo(config, progress_bar=not args.no_progress_bar)
+        config = DemoConfig.quick(**overrides) if args.quick else DemoConfig(**overrides)
+        run_demo(config, progress_bar=not args.no_progress_bar)
     elif args.command == "train":
         config = load_config(args.config)
         if args.out is not None:
             config["out"] = args.out
         if args.seed is not None:
             config["seed"] = args.seed
-        demo.train_recipe(config, recipe=args.recipe, progress_bar=not args.no_progress_bar)
+        from sb3_rtw.experiments.training import train_recipe
+
+        train_recipe(config, recipe=args.recipe, progress_bar=not args.no_progress_bar)
     else:
-        demo.evaluate_model(args.model, suite=args.suite, n_scenes=args.n_scenes, out=args.out)
+        from sb3_rtw.experiments.evaluation import evaluate_model
+
+        evaluate_model(args.model, suite=args.suite, n_scenes=args.n_scenes, out=args.out)
     return 0
 
 

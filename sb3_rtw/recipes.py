@@ -1,6 +1,6 @@
 """Ready-made stage schedules for :class:`~sb3_rtw.schedule.StageScheduleCallback`.
 
-Each recipe returns the list of :class:`~sb3_rtw.schedule.Stage` s of one training schedule of the paper:
+Each recipe returns the list of :class:`~sb3_rtw.stages.Stage` s of one training schedule of the paper:
 
 =====================  ====================================================================================
 recipe                 what it stands for
@@ -27,7 +27,7 @@ import itertools
 from collections.abc import Callable, Sequence
 from typing import Any
 
-from sb3_rtw.schedule import Stage
+from sb3_rtw.stages import Stage
 
 
 def _run_stage(epochs: float, learning_rate: float | None, beta: float | None, lr_schedule: str) -> Stage:

@@ -283,7 +283,7 @@ _REGISTRY: dict[str, _Entry] = {}
 
 
 def register_reward(name: str, fn: RewardFn, vectorized: bool = False, overwrite: bool = False) -> None:
-    """Register a reward under a name that :class:`~sb3_rtw.schedule.Stage` and the wrappers accept.
+    """Register a reward under a name that :class:`~sb3_rtw.stages.Stage` and the wrappers accept.
 
     :param name: the reward's name
     :param fn: a callable of a metrics mapping returning a float (or an array for array-valued metrics)

@@ -1,6 +1,7 @@
-"""The Run-then-Walk stage schedule: :class:`Stage`, :class:`Plateau` and :class:`StageScheduleCallback`.
+"""The Run-then-Walk stage schedule: :class:`StageScheduleCallback` runs a list of :class:`Stage` s on GRPO.
 
-A schedule is a list of stages, each with its own reward, length, learning rate, KL weight and KL reference:
+A schedule is a list of stages (:mod:`sb3_rtw.stages`), each with its own reward, length, learning rate, KL
+weight and KL reference:
 
 .. code-block:: python
 
@@ -36,6 +37,10 @@ What the callback does:
 - **Resuming.** The schedule's state lives in ``model.schedule_state``, which GRPO saves in its zip. A callback
   on a model loaded from a mid-Walk checkpoint resumes in Walk without re-anchoring (the zip's reference
   policy is the Run anchor); one loaded from ``run_end.zip`` switches to Walk and anchors it to that policy.
+
+:class:`Stage`, :class:`Plateau`, :class:`StageLRSchedule`, :func:`schedule_timesteps` and
+``STAGE_LR_SCHEDULES`` live in :mod:`sb3_rtw.stages` and are re-exported here: models saved before the move
+pickle their stage learning-rate schedule as ``sb3_rtw.schedule.StageLRSchedule``.
 """
 
 from __future__ import annotations
@@ -46,7 +51,6 @@ import pickle
 import tempfile
 import warnings
 from collections.abc import Sequence
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -54,197 +58,11 @@ import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import VecEnv
 
-from sb3_rtw.rewards import DEFAULT_GATE_TERMS, RewardFn, make_reward, reward_gate_terms
+from sb3_rtw.rewards import DEFAULT_GATE_TERMS
+from sb3_rtw.stages import STAGE_LR_SCHEDULES, Plateau, Stage, StageLRSchedule, schedule_timesteps
 from sb3_rtw.wrappers import StageRewardWrapper, VecStageRewardWrapper, find_vec_stage_wrapper
 
-STAGE_LR_SCHEDULES = ("constant", "cosine")
 _EPS = 1e-9
-
-
-def _check_positive(name: str, value: Any, integer: bool = False) -> None:
-    if value is None:
-        return
-    ok = isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)
-    ok = ok and math.isfinite(value) and value > 0 and (not integer or float(value).is_integer())
-    if not ok:
-        kind = "a positive integer" if integer else "a positive number"
-        raise ValueError(f"{name} must be {kind} or None, got {value!r}")
-
-
-@dataclass
-class Stage:
-    """One stage of a training schedule.
-
-    :param name: the stage's name (also the name of its checkpoint ``<name>_end.zip``)
-    :param reward: the stage reward: a registered name (``"run"``, ``"walk"``, ``"mixed"``, a preset such as
-        ``"walk_released"``, or one added with :func:`sb3_rtw.rewards.register_reward`) or a callable of a
-        metrics mapping (SCORING.md section 8) returning a float
-    :param epochs: length in passes over the env's query seeds (may be fractional)
-    :param timesteps: length in env steps; with both, the stage ends at whichever comes first
-    :param learning_rate: the stage's learning rate (None: the model's own schedule)
-    :param lr_schedule: ``"constant"`` or ``"cosine"`` (decay from ``learning_rate`` to 0 over the stage)
-    :param beta: the stage's KL weight (None: the model's own)
-    :param reanchor: copy the current policy into the KL reference when this stage starts (never for the first
-        stage of a schedule, whose reference is the starting checkpoint)
-    :param reward_kwargs: keyword arguments of a named reward (e.g. ``{"delta": 5.0}`` for ``"walk"``)
-    """
-
-    name: str
-    reward: str | RewardFn
-    epochs: float | None = None
-    timesteps: int | None = None
-    learning_rate: float | None = None
-    lr_schedule: str = "constant"
-    beta: float | None = None
-    reanchor: bool = True
-    reward_kwargs: dict[str, Any] | None = None
-    reward_fn: RewardFn = field(init=False, repr=False, compare=False)
-
-    def __post_init__(self) -> None:
-        if not isinstance(self.name, str) or not self.name or os.sep in self.name or self.name in (".", ".."):
-            raise ValueError(f"Stage name must be a non-empty string usable as a file name, got {self.name!r}")
-        if self.epochs is None and self.timesteps is None:
-            raise ValueError(f"Stage {self.name!r} needs a length: give epochs (passes over the query seeds) or timesteps")
-        _check_positive(f"Stage {self.name!r} epochs", self.epochs)
-        _check_positive(f"Stage {self.name!r} timesteps", self.timesteps, integer=True)
-        if self.timesteps is not None:
-            self.timesteps = int(self.timesteps)
-        _check_positive(f"Stage {self.name!r} learning_rate", self.learning_rate)
-        if self.lr_schedule not in STAGE_LR_SCHEDULES:
-            raise ValueError(f"Stage {self.name!r} lr_schedule must be one of {STAGE_LR_SCHEDULES}, got {self.lr_schedule!r}")
-        if self.beta is not None and not (
-            isinstance(self.beta, (int, float, np.number)) and math.isfinite(self.beta) and self.beta >= 0
-        ):
-            raise ValueError(f"Stage {self.name!r} beta must be a number >= 0 or None, got {self.beta!r}")
-        if not isinstance(self.reanchor, bool):
-            raise ValueError(f"Stage {self.name!r} reanchor must be True or False, got {self.reanchor!r}")
-        self.reward_fn = make_reward(self.reward, **(self.reward_kwargs or {}))
-
-    @property
-    def gate_terms(self) -> tuple[str, ...] | None:
-        """The Walk gate of this stage's reward, or None for a reward without one (e.g. Run's PDMS)."""
-        return reward_gate_terms(self.reward_fn)
-
-    @property
-    def is_walk(self) -> bool:
-        """Whether the stage's reward is gated (Walk-style)."""
-        return self.gate_terms is not None
-
-
-@dataclass
-class Plateau:
-    """Switch to the next stage once a rollout metric has stopped improving.
-
-    The metric's mean is taken per epoch of the stage; the stage ends when it has not improved by more than
-    ``min_delta`` on the best epoch for ``patience`` epochs, not before ``min_epochs`` epochs and at the latest
-    after ``max_epochs`` (or the stage's own length). The last stage of a schedule always runs its own length.
-
-    :param metric: ``"rollout/<key>"`` for a metrics contract key (``"rollout/ep"``, ``"rollout/pdms"``...),
-        read from ``model.last_group_metrics``, or ``"rollout/reward"`` for the stage reward
-        (``model.last_group_rewards``)
-    :param patience: epochs without improvement before switching
-    :param min_delta: the smallest change that counts as an improvement
-    :param min_epochs: the fewest epochs a stage lasts
-    :param max_epochs: the most epochs a stage lasts (None: the stage's own length)
-    :param mode: ``"max"`` (higher is better) or ``"min"``
-    """
-
-    metric: str = "rollout/ep"
-    patience: int = 1
-    min_delta: float = 0.0
-    min_epochs: int = 1
-    max_epochs: int | None = None
-    mode: str = "max"
-
-    def __post_init__(self) -> None:
-        if not isinstance(self.metric, str) or not self.metric.startswith("rollout/") or self.metric == "rollout/":
-            raise ValueError(f"Plateau metric must be 'rollout/<key>' (e.g. 'rollout/ep'), got {self.metric!r}")
-        _check_positive("Plateau patience", self.patience, integer=True)
-        _check_positive("Plateau min_epochs", self.min_epochs, integer=True)
-        _check_positive("Plateau max_epochs", self.max_epochs, integer=True)
-        if self.max_epochs is not None and self.max_epochs < self.min_epochs:
-            raise ValueError(f"Plateau max_epochs ({self.max_epochs}) must be >= min_epochs ({self.min_epochs})")
-        if not (isinstance(self.min_delta, (int, float, np.number)) and math.isfinite(self.min_delta) and self.min_delta >= 0):
-            raise ValueError(f"Plateau min_delta must be a number >= 0, got {self.min_delta!r}")
-        if self.mode not in ("max", "min"):
-            raise ValueError(f"Plateau mode must be 'max' or 'min', got {self.mode!r}")
-
-    @property
-    def key(self) -> str:
-        """The metric's key after ``rollout/``."""
-        return self.metric.split("/", 1)[1]
-
-
-class StageLRSchedule:
-    """A stage-local learning-rate schedule (replaces ``model.lr_schedule`` during a stage).
-
-    SB3 calls schedules with the progress remaining over the whole ``learn()`` call; a stage's schedule instead
-    follows the stage's own progress, which the callback sets in :attr:`progress` (0 at the stage start, 1 at
-    its end). ``"cosine"`` decays from ``learning_rate`` to 0.
-
-    :param learning_rate: the stage's initial learning rate
-    :param kind: ``"constant"`` or ``"cosine"``
-    :param base: the model's own schedule, restored after the schedule
-    """
-
-    def __init__(self, learning_rate: float, kind: str, base: Any = None) -> None:
-        if kind not in STAGE_LR_SCHEDULES:
-            raise ValueError(f"lr_schedule must be one of {STAGE_LR_SCHEDULES}, got {kind!r}")
-        self.learning_rate = float(learning_rate)
-        self.kind = kind
-        self.base = base
-        self.progress = 0.0
-
-    def __call__(self, progress_remaining: float) -> float:
-        if self.kind == "constant":
-            return self.learning_rate
-        progress = min(max(self.progress, 0.0), 1.0)
-        return self.learning_rate * 0.5 * (1.0 + math.cos(math.pi * progress))
-
-    def __repr__(self) -> str:
-        return f"StageLRSchedule({self.learning_rate}, {self.kind!r}, progress={self.progress:.3f})"
-
-
-def schedule_timesteps(
-    stages: Sequence[Stage],
-    n_query_seeds: int,
-    group_size: int,
-    batch_size: int,
-    episode_length: int = 1,
-    switch: str | Plateau = "fixed",
-) -> int:
-    """The env steps a schedule takes with GRPO: pass it as ``learn(total_timesteps=...)``.
-
-    Stages switch between updates, so each stage lasts a whole number of updates of
-    ``batch_size * group_size`` episodes; a stage measured in epochs lasts until ``epochs`` passes over the
-    ``n_query_seeds`` query seeds are done (epochs carry over from one stage to the next). Under a
-    :class:`Plateau` a stage may end earlier; the count is then its longest length. Training stops by itself
-    when the last stage ends, so a larger ``total_timesteps`` is harmless.
-
-    :param stages: the schedule
-    :param n_query_seeds: the number of query seeds of the env (``len(env.query_seeds)``)
-    :param group_size: GRPO's ``group_size``
-    :param batch_size: GRPO's ``batch_size`` (queries per update)
-    :param episode_length: env steps per episode (1 for one-step scoring envs such as rtw_drive's)
-    :param switch: the callback's ``switch``
-    """
-    for name, value in (("n_query_seeds", n_query_seeds), ("group_size", group_size), ("batch_size", batch_size)):
-        _check_positive(name, value, integer=True)
-    _check_positive("episode_length", episode_length, integer=True)
-    rollout = int(batch_size) * int(group_size) * int(episode_length)
-    epochs_per_update = int(batch_size) / int(n_query_seeds)
-    total = 0
-    for i, stage in enumerate(stages):
-        updates = math.inf
-        if stage.timesteps is not None:
-            updates = math.ceil(stage.timesteps / rollout)
-        epochs = stage.epochs
-        if isinstance(switch, Plateau) and i < len(stages) - 1 and switch.max_epochs is not None:
-            epochs = switch.max_epochs if epochs is None else min(epochs, switch.max_epochs)
-        if epochs is not None:
-            updates = min(updates, math.ceil(epochs / epochs_per_update - 1e-6))
-        total += int(updates) * rollout
-    return total
 
 
 def _grpo_class() -> type:

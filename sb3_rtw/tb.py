@@ -11,16 +11,16 @@ GRPO itself logs ``rollout/<key>`` for every key of ``info["metrics"]`` and the 
 - :class:`HParamsCallback` / :func:`log_hparams`: the run's hyperparameters with final metrics in
   TensorBoard's HPARAMS tab.
 
-The driving-specific pieces (:func:`driving_plan_renderer`) import ``rtw_drive`` lazily.
+They know nothing of driving; the renderer of rtw_drive plans is
+:func:`sb3_rtw.experiments.plotting.driving_plan_renderer`.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Mapping
 from typing import Any
 
 import numpy as np
-import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.logger import HParam, Image, Logger
 
@@ -128,7 +128,7 @@ class PlanImageCallback(BaseCallback):
     """Every ``every_n_updates`` rollouts, log ``render_fn(model)`` as a TensorBoard image.
 
     :param render_fn: called with the model, returns an ``(H, W, 3)`` uint8 image (e.g. sampled plans
-        drawn on a bird's-eye view, see :func:`driving_plan_renderer`)
+        drawn on a bird's-eye view, see :func:`sb3_rtw.experiments.plotting.driving_plan_renderer`)
     :param every_n_updates: rollouts (GRPO updates) between two images; the first one is logged at the first rollout
     :param key: the image is logged as ``images/<key>``
     """
@@ -220,50 +220,3 @@ class PeriodicEvalCallback(BaseCallback):
     def _on_training_end(self) -> None:
         if not self.history or self.history[-1]["timesteps"] != self.num_timesteps:
             self.evaluate()
-
-
-def driving_plan_renderer(
-    scenes: Sequence[Any], observations: np.ndarray | dict[str, np.ndarray], n_samples: int = 8
-) -> Callable[[Any], np.ndarray]:
-    """A ``render_fn`` for :class:`PlanImageCallback` that draws sampled plans on rtw_drive BEV images.
-
-    For each scene, ``n_samples`` stochastic plans and the deterministic plan are drawn with
-    ``rtw_drive.render_bev`` (with the human plan); the scenes are tiled side by side.
-
-    :param scenes: rtw_drive scenes
-    :param observations: their observations (first axis = scene)
-    :param n_samples: stochastic plans per scene
-    """
-    import rtw_drive
-
-    scenes = list(scenes)
-
-    def render(model: Any) -> np.ndarray:
-        policy = model.policy
-        policy.set_training_mode(False)
-        tiles = []
-        for i, scene in enumerate(scenes):
-            obs_i = (
-                {k: v[i : i + 1] for k, v in observations.items()}
-                if isinstance(observations, dict)
-                else observations[i : i + 1]
-            )
-            obs_t, _ = policy.obs_to_tensor(obs_i)
-            if isinstance(obs_t, dict):
-                obs_t = {k: v.repeat(n_samples, *([1] * (v.ndim - 1))) for k, v in obs_t.items()}
-            else:
-                obs_t = obs_t.repeat(n_samples, *([1] * (obs_t.ndim - 1)))
-            with th.no_grad():
-                _, sampled, _ = policy.sample(obs_t, deterministic=False)
-                _, mode, _ = policy.sample(
-                    obs_t[:1] if not isinstance(obs_t, dict) else {k: v[:1] for k, v in obs_t.items()}, True
-                )
-            sampled = sampled.cpu().numpy().reshape(n_samples, -1, 3)
-            plans = [*sampled, mode.cpu().numpy().reshape(-1, 3)]
-            labels = [f"sample {j}" for j in range(n_samples)] + ["mode"]
-            tiles.append(np.asarray(rtw_drive.render_bev(scene, plans=plans, labels=labels))[..., :3])
-        height = max(t.shape[0] for t in tiles)
-        tiles = [np.pad(t, ((0, height - t.shape[0]), (0, 0), (0, 0)), constant_values=255) for t in tiles]
-        return np.concatenate(tiles, axis=1).astype(np.uint8)
-
-    return render

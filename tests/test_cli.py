@@ -12,16 +12,35 @@ import numpy as np
 import pytest
 from gymnasium import spaces
 
-from sb3_rtw.plotting import markdown_table, plot_bev_panels, plot_stage_evolution
+from sb3_rtw.experiments.plotting import markdown_table, plot_bev_panels, plot_stage_evolution
 from sb3_rtw.tb import GroupSpreadCallback, HParamsCallback, PeriodicEvalCallback, PlanImageCallback, log_hparams
 
 ROOT = os.path.normpath(os.path.join(os.path.dirname(__file__), ".."))
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+#: table.md of ``sb3-rtw demo --quick`` (seed 0, one torch thread), recorded before the re-layout of issue 14
+GOLDEN_DEMO_TABLE = os.path.join(ROOT, "tests", "data", "demo_quick_table.md")
+#: set to 1 to rewrite the golden files from this run instead of comparing with them (after an intended change)
+UPDATE_GOLDEN = "SB3_RTW_UPDATE_GOLDEN"
 
 
 def _is_png(path: str) -> bool:
     with open(path, "rb") as f:
         return f.read(8) == PNG_MAGIC and os.path.getsize(path) > 1000
+
+
+def _check_golden(text: str, path: str, what: str) -> None:
+    """Assert ``text`` equals the golden file ``path``, or rewrite the file when ``SB3_RTW_UPDATE_GOLDEN=1``."""
+    if os.environ.get(UPDATE_GOLDEN) == "1":
+        tmp = f"{path}.tmp"
+        with open(tmp, "w") as f:
+            f.write(text)
+        os.replace(tmp, path)
+    with open(path) as f:
+        expected = f.read()
+    assert text == expected, (
+        f"{what} differs from {os.path.relpath(path, ROOT)}:\n--- expected\n{expected}\n--- got\n{text}\n"
+        f"If the change is intended, re-record it with {UPDATE_GOLDEN}=1 .venv/bin/pytest tests/test_cli.py -k demo_quick"
+    )
 
 
 def _tb_events(log_dir: str) -> list:
@@ -151,7 +170,8 @@ def test_callbacks_with_grpo(tmp_path):
 # ------------------------------------------------------------------------------------------ CLI
 def test_cli_bad_input(tmp_path):
     from sb3_rtw.cli import main
-    from sb3_rtw.demo import DemoConfig, train_recipe
+    from sb3_rtw.experiments.demo import DemoConfig
+    from sb3_rtw.experiments.training import train_recipe
 
     with pytest.raises(SystemExit):
         main(["demo", "--planner", "transformer"])
@@ -191,6 +211,7 @@ def test_demo_quick_end_to_end(tmp_path):
     for row in ("Human", "Constant velocity", "SFT", "Run", "Walk"):
         assert f"| {row} |" in table
     assert "| Method | NC | DAC | EP | TTC | C | PDMS | EPDMS |" in table
+    _check_golden(table, GOLDEN_DEMO_TABLE, "table.md of sb3-rtw demo --quick")  # the demo is deterministic
     summary = json.loads((out / "summary.json").read_text())
     assert [name for name, _ in summary["transitions"]] == ["run", "walk"]
     for row in summary["table"].values():

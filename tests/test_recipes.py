@@ -8,7 +8,7 @@ import pytest
 from sb3_rtw import recipes
 from sb3_rtw.recipes import RECIPES, get_recipe, only_run, only_walk, run_then_walk, walk_and_run, walk_then_run
 from sb3_rtw.rewards import METRIC_KEYS, mixed_planning_reward, walk_planning_reward
-from sb3_rtw.schedule import Stage
+from sb3_rtw.stages import Stage
 
 
 def metrics(**overrides):

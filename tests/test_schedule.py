@@ -1,4 +1,4 @@
-"""Tests of the Run-then-Walk stage schedule (sb3_rtw.schedule) on GRPO with a tiny one-step scoring env."""
+"""Tests of the Run-then-Walk stage schedule (sb3_rtw.stages, sb3_rtw.schedule) on GRPO with a tiny one-step scoring env."""
 
 from __future__ import annotations
 
@@ -17,7 +17,8 @@ from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
 from sb3_rtw.grpo import GRPO
 from sb3_rtw.rewards import METRIC_KEYS, run_planning_reward, walk_planning_reward
-from sb3_rtw.schedule import Plateau, Stage, StageLRSchedule, StageScheduleCallback, schedule_timesteps
+from sb3_rtw.schedule import StageScheduleCallback
+from sb3_rtw.stages import Plateau, Stage, StageLRSchedule, schedule_timesteps
 from sb3_rtw.wrappers import StageRewardWrapper, VecStageRewardWrapper, find_vec_stage_wrapper
 
 N_SEEDS = 16  # one epoch = 16 queries = 4 updates of batch_size 4

@@ -1,6 +1,8 @@
-"""Tables and figures of a Run-then-Walk run: NAVSIM-format tables, stage evolution, BEV panels.
+"""Tables and figures of a Run-then-Walk run: NAVSIM-format tables, stage evolution, BEV panels, plan images.
 
-Matplotlib is used with the non-interactive Agg backend; every function writes a PNG and returns its path.
+Matplotlib is used with the non-interactive Agg backend; every figure function writes a PNG and returns its path.
+:func:`driving_plan_renderer` makes the ``render_fn`` of :class:`sb3_rtw.tb.PlanImageCallback` that draws
+sampled plans on rtw_drive bird's-eye views.
 """
 
 from __future__ import annotations
@@ -205,3 +207,51 @@ def plot_bev_panels(
     fig.savefig(path, dpi=100)
     plt.close(fig)
     return path
+
+
+def driving_plan_renderer(
+    scenes: Sequence[Any], observations: np.ndarray | dict[str, np.ndarray], n_samples: int = 8
+) -> Callable[[Any], np.ndarray]:
+    """A ``render_fn`` for :class:`sb3_rtw.tb.PlanImageCallback` that draws sampled plans on rtw_drive BEV images.
+
+    For each scene, ``n_samples`` stochastic plans and the deterministic plan are drawn with
+    ``rtw_drive.render_bev`` (with the human plan); the scenes are tiled side by side.
+
+    :param scenes: rtw_drive scenes
+    :param observations: their observations (first axis = scene)
+    :param n_samples: stochastic plans per scene
+    """
+    import rtw_drive
+    import torch as th
+
+    scenes = list(scenes)
+
+    def render(model: Any) -> np.ndarray:
+        policy = model.policy
+        policy.set_training_mode(False)
+        tiles = []
+        for i, scene in enumerate(scenes):
+            obs_i = (
+                {k: v[i : i + 1] for k, v in observations.items()}
+                if isinstance(observations, dict)
+                else observations[i : i + 1]
+            )
+            obs_t, _ = policy.obs_to_tensor(obs_i)
+            if isinstance(obs_t, dict):
+                obs_t = {k: v.repeat(n_samples, *([1] * (v.ndim - 1))) for k, v in obs_t.items()}
+            else:
+                obs_t = obs_t.repeat(n_samples, *([1] * (obs_t.ndim - 1)))
+            with th.no_grad():
+                _, sampled, _ = policy.sample(obs_t, deterministic=False)
+                _, mode, _ = policy.sample(
+                    obs_t[:1] if not isinstance(obs_t, dict) else {k: v[:1] for k, v in obs_t.items()}, True
+                )
+            sampled = sampled.cpu().numpy().reshape(n_samples, -1, 3)
+            plans = [*sampled, mode.cpu().numpy().reshape(-1, 3)]
+            labels = [f"sample {j}" for j in range(n_samples)] + ["mode"]
+            tiles.append(np.asarray(rtw_drive.render_bev(scene, plans=plans, labels=labels))[..., :3])
+        height = max(t.shape[0] for t in tiles)
+        tiles = [np.pad(t, ((0, height - t.shape[0]), (0, 0), (0, 0)), constant_values=255) for t in tiles]
+        return np.concatenate(tiles, axis=1).astype(np.uint8)
+
+    return render

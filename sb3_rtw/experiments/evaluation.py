@@ -1,0 +1,111 @@
+"""Evaluation of models on rtw_drive: NAVSIM-format suite tables, ``sb3-rtw eval``, the fixed-subset evaluator.
+
+- :func:`suite_table` / :func:`navtest_table`: rows Human, Constant velocity and one per model, with
+  :func:`rtw_drive.evaluate` (the benchmark's own evaluation);
+- :func:`evaluate_model`: ``sb3-rtw eval``, the table of a saved GRPO model;
+- :class:`SubsetEvaluator`: the sub-score means of a model's deterministic plans on a fixed set of scenes
+  (what the demo evaluates during training for its evolution figure), built on :func:`predict_plans`
+  and :func:`score_plans`.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numpy as np
+import rtw_drive
+
+from sb3_rtw.experiments.plotting import markdown_table
+from sb3_rtw.grpo import GRPO
+
+#: rows of the demo's final table, in order
+TABLE_ROWS = ("Human", "Constant velocity", "SFT", "Run", "Walk")
+
+
+def subset_observations(suite: str, seeds: Sequence[int]) -> tuple[list[Any], np.ndarray]:
+    """Scenes and vector observations of ``seeds`` of ``suite`` (via DrivingEnv.reset, as a planner sees them)."""
+    env = rtw_drive.DrivingEnv(suite=suite)
+    obs, scenes = [], []
+    for seed in seeds:
+        o, _ = env.reset(seed=int(seed))
+        obs.append(o)
+        scenes.append(env.scene)
+    env.close()
+    return scenes, np.stack(obs)
+
+
+def predict_plans(model: Any, observations: np.ndarray, batch: int = 1024) -> np.ndarray:
+    """Deterministic plans ``(n, 8, 3)`` of an SB3 model for a batch of observations."""
+    plans = []
+    for start in range(0, len(observations), batch):
+        action, _ = model.predict(observations[start : start + batch], deterministic=True)
+        plans.append(np.asarray(action, dtype=np.float64).reshape(-1, 8, 3))
+    return np.concatenate(plans)
+
+
+def score_plans(scenes: Sequence[Any], plans: np.ndarray) -> dict[str, np.ndarray]:
+    """rtw_drive scores of one plan per scene: every metrics-contract key, shape ``(n,)``."""
+    scores = rtw_drive.score(list(scenes), np.asarray(plans)[:, None], on_invalid="zero")
+    return {k: np.asarray(v)[:, 0] for k, v in scores.items() if np.ndim(v) == 2}
+
+
+class SubsetEvaluator:
+    """Means x 100 of the sub-scores of a model's deterministic plans on a fixed set of scenes."""
+
+    KEYS = ("nc", "dac", "ep", "ttc", "comfort", "pdms", "epdms")
+
+    def __init__(self, scenes: Sequence[Any], observations: np.ndarray):
+        self.scenes = list(scenes)
+        self.observations = observations
+
+    def __call__(self, model: Any) -> dict[str, float]:
+        scores = score_plans(self.scenes, predict_plans(model, self.observations))
+        return {k: 100.0 * float(np.mean(scores[k])) for k in self.KEYS if k in scores}
+
+
+def suite_table(models: Mapping[str, Any], suite: str = "navtest", n_scenes: int | None = None) -> dict[str, dict[str, float]]:
+    """NAVSIM-format rows on a suite with :func:`rtw_drive.evaluate`: Human, Constant velocity, one per model.
+
+    Each row maps the table's keys (``nc dac ep ttc comfort pdms`` as mean x 100, ``epdms`` with the human
+    filter on, as NAVSIM v2 reports it) and the open-loop columns to their values; models plan deterministically.
+    """
+    rows: dict[str, dict[str, float]] = {}
+    for i, (name, model) in enumerate(models.items()):
+        result = rtw_drive.evaluate(model, suite=suite, n_scenes=n_scenes, name=name, baselines=i == 0)
+        for row_name, row in result.rows.items():
+            row = dict(row)
+            row["epdms_unfiltered"] = row.get("epdms", float("nan"))
+            row["epdms"] = row["epdms_filtered"]
+            rows[row_name] = row
+    return rows
+
+
+def navtest_table(models: Mapping[str, Any], n_scenes: int | None = None) -> dict[str, dict[str, float]]:
+    """The NAVSIM-format navtest table: Human, Constant velocity and one row per model.
+
+    Uses :func:`rtw_drive.evaluate` (the benchmark's own evaluation): each model's deterministic plans
+    on the first ``n_scenes`` navtest scenes (all 1,024 when None).
+    """
+    rows = suite_table(models, suite="navtest", n_scenes=n_scenes)
+    return {name: rows[name] for name in (*TABLE_ROWS, *models) if name in rows}
+
+
+def evaluate_model(
+    path: str, suite: str = "navtest", n_scenes: int | None = None, out: str | None = None
+) -> dict[str, dict[str, float]]:
+    """``sb3-rtw eval``: the NAVSIM-format table of a saved GRPO model on a suite (printed, optionally written)."""
+    if not os.path.exists(path):
+        raise FileNotFoundError(f"model: no such file {path!r}")
+    model = GRPO.load(path, device="cpu")
+    name = os.path.splitext(os.path.basename(path))[0]
+    rows = suite_table({name: model}, suite=suite, n_scenes=n_scenes)
+    table = markdown_table(rows)
+    print(f"{suite} ({n_scenes or 'all'} scenes), mean x 100:")
+    print(table)
+    if out:
+        os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
+        with open(out, "w") as f:
+            f.write(table)
+    return rows
