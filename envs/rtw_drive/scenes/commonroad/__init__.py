@@ -17,19 +17,28 @@ Choices (documented in docs/commonroad.md):
   ``valid = False``.
 - The map is cropped to lanelets within ``crop_radius`` (default 200 m) of the ego at ``t0``: a 4 s plan cannot
   leave that disc inside the action box, and the scorer then works on tens rather than hundreds of lanelets.
-- Drivable areas: the union of the cropped lanelets ("road") and, separately, the union of the lanelets inside
-  intersections ("intersection"); both may be non-convex and have holes.
+- Map seams: boundaries of neighbouring lanelets closer than ``map_tolerance`` (default 5 cm) are snapped together
+  and seams narrower than that closed (:mod:`~rtw_drive.scenes.commonroad.drivable`), so lane polygons tile the
+  road and NAVSIM's per-polygon corner test holds on real maps; the road is not widened.
+- Drivable areas: the closed union of the cropped lanelets, one "road" polygon per connected piece, and separately
+  that of the lanelets inside intersections ("intersection"); both may be non-convex and have holes.
 - Lane connectors: the lanelets an intersection's incomings lead into (CommonRoad's ``outgoing_*`` sets of an
   incoming, formerly ``successors_*``). A traffic light referenced by an incoming lanelet controls the connectors
   that lanelet leads into (or the lanelet itself where it leads into none); its cycle is sampled at 10 Hz.
 - Speed limits come from ``MAX_SPEED`` traffic signs on the lanelet (m/s); None elsewhere.
+- Ego state at ``t0``: recorded speed; acceleration and yaw rate from least-squares lines through the recorded
+  speed and heading over ``t0 +- 0.5 s`` (a one-step difference of noisy 10 Hz recordings is mostly noise).
 
-Errors: a malformed file, or a file with no usable vehicle, raises :class:`CommonRoadImportError` naming the file
-and the reason; loading a folder skips such files with one warning each.
+Errors: a malformed file, a file whose recorded positions and velocities disagree under its declared time step
+(``check_time_step``: median displacement / (dt * speed) over moving vehicles outside [0.8, 1.25]), or a file with
+no usable vehicle raises :class:`CommonRoadImportError` naming the file and the reason; loading a folder skips such
+files with one warning each.
 
 Modules:
 
-- :mod:`~rtw_drive.scenes.commonroad.reader`: reading a file, obstacle sizes and tracks, resampling to 10 Hz;
+- :mod:`~rtw_drive.scenes.commonroad.reader`: reading a file, obstacle sizes and tracks, resampling to 10 Hz, the
+  time-step check;
+- :mod:`~rtw_drive.scenes.commonroad.drivable`: lane and drivable polygons without seams (snapping, closing);
 - :mod:`~rtw_drive.scenes.commonroad.map`: the lanelet network as lanes and polygons;
 - :mod:`~rtw_drive.scenes.commonroad.route`: the route the logged ego path follows, and its command;
 - :mod:`~rtw_drive.scenes.commonroad.queries`: :func:`load_commonroad`, :func:`make_commonroad_env`.

@@ -1,5 +1,5 @@
 """The lanelet network of one file in rtw_drive terms (:class:`_Map`: lanes, lanelet polygons, lights,
-spatial queries), and the polygon rings of drivable areas.
+spatial queries, drivable areas of a set of lanelets), and the polygon rings of drivable areas.
 """
 
 from __future__ import annotations
@@ -13,18 +13,24 @@ import numpy as np
 import shapely
 from shapely.geometry import MultiPolygon, Polygon
 
+from rtw_drive.scenes.commonroad.drivable import MAP_TOLERANCE, drivable_pieces, lanelet_polygon, snap_boundaries
 from rtw_drive.scenes.commonroad.reader import CommonRoadImportError
-from rtw_drive.scenes.scene import (
-    Lane,
-)
+from rtw_drive.scenes.scene import DrivableArea, Lane
 
 
 class _Map:
-    """The lanelet network of one file in rtw_drive terms, shared by all queries of the file."""
+    """The lanelet network of one file in rtw_drive terms, shared by all queries of the file.
 
-    def __init__(self, scenario: Any, path: Path) -> None:
+    Lane boundaries and lanelet polygons are those of :func:`~rtw_drive.scenes.commonroad.drivable.snap_boundaries`
+    (neighbouring boundaries snapped together within ``tolerance``); ``raw_polygons`` keeps the lanelets as given.
+
+    :param tolerance: metres, see :mod:`rtw_drive.scenes.commonroad.drivable`
+    """
+
+    def __init__(self, scenario: Any, path: Path, tolerance: float = MAP_TOLERANCE) -> None:
         network = scenario.lanelet_network
         self.path = path
+        self.tolerance = tolerance
         connectors: dict[int, int] = {}
         for inter in network.intersections:
             for inc in inter.incomings:
@@ -43,12 +49,16 @@ class _Map:
         self.polygons: dict[int, Polygon] = {}
         self.lights: dict[int, Any] = {int(t.traffic_light_id): t for t in network.traffic_lights}
         self.light_of_lane: dict[int, int] = {}
-        for ll in network.lanelets:
+        usable = [ll for ll in network.lanelets if len(ll.center_vertices) >= 2]
+        given = {
+            int(ll.lanelet_id): (np.asarray(ll.left_vertices, float), np.asarray(ll.right_vertices, float)) for ll in usable
+        }
+        snapped = snap_boundaries(given, tolerance)
+        self.raw_polygons: dict[int, Polygon] = {lid: lanelet_polygon(*b) for lid, b in given.items()}
+        for ll in usable:
             lid = int(ll.lanelet_id)
-            left, right = np.asarray(ll.left_vertices, float), np.asarray(ll.right_vertices, float)
+            left, right = given[lid]
             center = np.asarray(ll.center_vertices, float)
-            if len(center) < 2:
-                continue
             n = min(len(left), len(right), len(center))
             width = np.linalg.norm(left[:n] - right[:n], axis=1) if n == len(center) else None
             if width is None:  # boundaries sampled differently from the centreline: resample the width
@@ -68,11 +78,10 @@ class _Map:
                 right_neighbor=int(ll.adj_right) if ll.adj_right is not None and ll.adj_right_same_direction else None,
                 is_connector=lid in connectors,
                 intersection_id=connectors.get(lid),
-                left_boundary=left,
-                right_boundary=right,
+                left_boundary=snapped[lid][0],
+                right_boundary=snapped[lid][1],
             )
-            poly = shapely.make_valid(Polygon(np.vstack([left, right[::-1]])))
-            self.polygons[lid] = poly
+            self.polygons[lid] = lanelet_polygon(*snapped[lid])
             for light_id in getattr(ll, "traffic_lights", ()) or ():
                 self.light_of_lane[lid] = int(light_id)
         if not self.lanes:
@@ -87,6 +96,23 @@ class _Map:
         self.ids = np.array(sorted(self.lanes))
         self.tree = shapely.STRtree([self.polygons[i] for i in self.ids])
         self.centroids = np.array([self.lanes[i].centerline.mean(axis=0) for i in self.ids])
+        self._areas: dict[tuple[int, ...], list[DrivableArea]] = {}
+
+    def drivable_areas(self, keep: Iterable[int]) -> list[DrivableArea]:
+        """The drivable areas of the lanelets ``keep``: the closed union of all of them, one "road" polygon per
+        connected piece, and the closed union of the lane connectors among them, one "intersection" polygon per
+        piece (:func:`~rtw_drive.scenes.commonroad.drivable.drivable_pieces`). Cached per set of lanelets: the
+        queries of one file mostly share their crop."""
+        key = tuple(sorted(keep))
+        if key not in self._areas:
+            road = drivable_pieces([self.polygons[i] for i in key], self.tolerance)
+            areas = [DrivableArea("road", ext, holes) for ext, holes in _rings(road)]
+            inter_ids = [i for i in key if self.lanes[i].is_connector]
+            if inter_ids:
+                inter = drivable_pieces([self.polygons[i] for i in inter_ids], self.tolerance)
+                areas += [DrivableArea("intersection", ext, holes) for ext, holes in _rings(inter)]
+            self._areas[key] = areas
+        return self._areas[key]
 
     def lanes_within(self, xy: np.ndarray, radius: float) -> list[int]:
         hits = self.tree.query(shapely.Point(xy).buffer(radius))
@@ -119,7 +145,9 @@ def _wrap(a: float | np.ndarray) -> Any:
 
 def _rings(geom: Any) -> list[tuple[np.ndarray, list[np.ndarray]]]:
     polys: Iterable[Polygon]
-    if isinstance(geom, Polygon):
+    if isinstance(geom, list):
+        polys = geom
+    elif isinstance(geom, Polygon):
         polys = [geom]
     elif isinstance(geom, MultiPolygon):
         polys = list(geom.geoms)

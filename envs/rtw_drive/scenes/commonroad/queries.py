@@ -11,10 +11,19 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import shapely
 
-from rtw_drive.scenes.commonroad.map import _Map, _rings, _wrap
-from rtw_drive.scenes.commonroad.reader import CommonRoadImportError, _read, _resample, _shape_size, _track, _xml_states
+from rtw_drive.scenes.commonroad.drivable import MAP_TOLERANCE, check_tolerance
+from rtw_drive.scenes.commonroad.map import _Map, _wrap
+from rtw_drive.scenes.commonroad.reader import (
+    TIME_STEP_CHECKS,
+    CommonRoadImportError,
+    _read,
+    _resample,
+    _shape_size,
+    _track,
+    _xml_states,
+)
+from rtw_drive.scenes.commonroad.reader import check_time_step as _check_time_step
 from rtw_drive.scenes.commonroad.route import _command, _route
 from rtw_drive.scenes.scene import (
     DT,
@@ -25,7 +34,6 @@ from rtw_drive.scenes.scene import (
     N_PAST,
     N_STATES,
     Agent,
-    DrivableArea,
     EgoState,
     Lane,
     Scene,
@@ -60,11 +68,18 @@ def _light_states(light: Any, t0: float, dt: float) -> np.ndarray:
 
 
 def _file_queries(
-    path: Path, min_past: float, future: float, stride: float, crop_radius: float, max_queries: int | None
+    path: Path,
+    min_past: float,
+    future: float,
+    stride: float,
+    crop_radius: float,
+    max_queries: int | None,
+    check_time_step_mode: str = "raise",
+    map_tolerance: float = MAP_TOLERANCE,
 ) -> list[Scene]:
     scenario = _read(path)
     dt = float(scenario.dt)
-    cmap = _Map(scenario, path)
+    cmap = _Map(scenario, path, map_tolerance)
     obstacles = []
     xml_cache: dict[str, Any] = {}
 
@@ -81,6 +96,8 @@ def _file_queries(
             warnings.warn(f"{path}: skipping obstacle {ob.obstacle_id} ({exc})")
             continue
         obstacles.append((ob, length, width, times, states))
+    moving = [(o[3], o[4]) for o in obstacles if o[0].obstacle_type.name in _VEHICLE_TYPES]
+    ratio = _check_time_step(path, dt, moving, check_time_step_mode)
     candidates = [o for o in obstacles if o[0].obstacle_type.name in _EGO_TYPES and len(o[3]) > 1]
     if not candidates:
         raise CommonRoadImportError(f"{path}: no usable vehicle (no car, truck or bus with a recorded trajectory)")
@@ -91,7 +108,7 @@ def _file_queries(
     scenes: list[Scene] = []
     base = str(scenario.scenario_id)
     eps = 1e-6
-    for ob, _length, _width, times, states in candidates:
+    for ob, length, width, times, states in candidates:
         t_first = times[0] + min_past
         t_last = times[-1] - future
         if t_last < t_first - eps:
@@ -100,6 +117,9 @@ def _file_queries(
             t0 = round(float(t0) / dt) * dt if abs(round(t0 / dt) * dt - t0) < 1e-6 else float(t0)
             scene = _make_query(path, base, cmap, obstacles, ob, times, states, t0, dt, crop_radius)
             if scene is not None:
+                # the recorded vehicle's own size (the scorer's ego is the Pacifica whatever it is)
+                scene.metadata["ego_length"], scene.metadata["ego_width"] = float(length), float(width)
+                scene.metadata["time_step_ratio"] = round(ratio, 4) if np.isfinite(ratio) else None
                 scenes.append(scene)
             if max_queries is not None and len(scenes) >= max_queries:
                 return scenes
@@ -109,6 +129,20 @@ def _file_queries(
             f"(longest vehicle track: {longest:.1f} s)"
         )
     return scenes
+
+
+def _ego_rates(times: np.ndarray, states: np.ndarray, t0: float, half_window: float = 0.5) -> tuple[float, float]:
+    """The ego's longitudinal acceleration and yaw rate at ``t0``: slopes of least-squares lines through the
+    recorded speed and heading over ``t0 +- half_window`` (at 10 Hz, clamped to the recording). Recordings carry
+    no acceleration and their speeds and headings are noisy at 10 Hz; a one-step difference of them is mostly
+    noise (up to 7 m/s^2 on the NGSIM files), and the scorer starts the LQR tracker from this state."""
+    window = t0 + DT * np.arange(-round(half_window / DT), round(half_window / DT) + 1)
+    window = window[(window >= times[0] - 1e-6) & (window <= times[-1] + 1e-6)]
+    if len(window) < 2:
+        return 0.0, 0.0
+    sampled, _ = _resample(times, states, window)
+    acc, yaw_rate = np.polyfit(window - t0, sampled[:, [3, 2]], 1)[0]
+    return float(acc), float(yaw_rate)
 
 
 def _make_query(
@@ -170,13 +204,8 @@ def _make_query(
                 right_boundary=lane.right_boundary,
             )
         )
-    # small buffer closes the numerical slivers between adjacent lanelets before the union
-    road = shapely.unary_union([cmap.polygons[i].buffer(0.02) for i in sorted(keep)])
-    areas = [DrivableArea("road", ext, holes) for ext, holes in _rings(road)]
-    inter_ids = [i for i in sorted(keep) if cmap.lanes[i].is_connector]
-    if inter_ids:
-        inter = shapely.unary_union([cmap.polygons[i].buffer(0.02) for i in inter_ids])
-        areas += [DrivableArea("intersection", ext, holes) for ext, holes in _rings(inter)]
+    # seams between lanelets snapped and closed within the map tolerance, one polygon per connected road piece
+    areas = cmap.drivable_areas(keep)
     lights = []
     for lid, light_id in sorted(cmap.light_of_lane.items()):
         if lid not in keep or light_id not in cmap.lights:
@@ -211,8 +240,7 @@ def _make_query(
         )
 
     speed = float(human[0, 3])
-    acc = float(np.gradient(human[:5, 3], DT)[0]) if speed > 0 else 0.0
-    yaw_rate = float(np.gradient(np.unwrap(past_axle[-3:, 2]), DT)[-1])
+    acc, yaw_rate = _ego_rates(times, states, t0)
     t0_step = round(t0 / dt)
     return Scene(
         scene_id=f"{base}/ego{int(ego_ob.obstacle_id)}/t{t0_step}",
@@ -264,6 +292,8 @@ def load_commonroad(
     stride: float = 1.0,
     crop_radius: float = 200.0,
     max_queries_per_file: int | None = None,
+    check_time_step: str = "raise",
+    map_tolerance: float = MAP_TOLERANCE,
 ) -> list[Scene]:
     """Load CommonRoad scenario files as NAVSIM-style queries (the choices: :mod:`rtw_drive.scenes.commonroad`).
 
@@ -274,9 +304,16 @@ def load_commonroad(
     :param stride: seconds between consecutive ``t0`` of one ego
     :param crop_radius: lanelets and agents farther than this from the ego at ``t0`` are left out (m)
     :param max_queries_per_file: cap on the queries taken from one file (None: all)
+    :param check_time_step: what to do with a file whose recorded positions and velocities disagree under its
+        declared ``timeStepSize`` (median of displacement / (dt * speed) over moving vehicles outside
+        [0.8, 1.25]): "raise" (:class:`CommonRoadImportError` naming the file, the time step and the ratio),
+        "warn" (load it with a warning) or "ignore" (do not measure). The ratio is in ``metadata["time_step_ratio"]``.
+    :param map_tolerance: metres (default 5 cm): neighbouring lanelet boundaries closer than this are snapped
+        together and seams narrower than this closed, so that lane and drivable polygons join without gaps or
+        slivers (:mod:`rtw_drive.scenes.commonroad.drivable`); 0 keeps the lanelets as given
     :return: the scenes, file by file, ego by ego, in time order
-    :raises CommonRoadImportError: for a single file that is malformed or has no usable vehicle, or when no file of
-        several yields a scene (each skipped file is reported with a warning)
+    :raises CommonRoadImportError: for a single file that is malformed, fails the time-step check or has no usable
+        vehicle, or when no file of several yields a scene (each skipped file is reported with a warning)
     """
     if min_past < 0:
         raise ValueError(f"min_past must be >= 0 seconds, got {min_past}")
@@ -284,12 +321,17 @@ def load_commonroad(
         raise ValueError(f"stride must be > 0 seconds, got {stride}")
     if crop_radius <= 0:
         raise ValueError(f"crop_radius must be > 0 metres, got {crop_radius}")
+    if check_time_step not in TIME_STEP_CHECKS:
+        raise ValueError(f"check_time_step must be one of {list(TIME_STEP_CHECKS)}, got {check_time_step!r}")
+    map_tolerance = check_tolerance(map_tolerance)
     files, many = _expand(paths_or_dir)
     scenes: list[Scene] = []
     errors = []
     for f in files:
         try:
-            scenes += _file_queries(f, min_past, future, stride, crop_radius, max_queries_per_file)
+            scenes += _file_queries(
+                f, min_past, future, stride, crop_radius, max_queries_per_file, check_time_step, map_tolerance
+            )
         except CommonRoadImportError as exc:
             if not many:
                 raise

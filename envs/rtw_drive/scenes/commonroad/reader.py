@@ -1,5 +1,6 @@
 """Reading CommonRoad files: the scenario (through commonroad-io, quietly), obstacle sizes and tracks (with
-a raw-XML fallback for the uncertain states the reader drops), and their resampling to 10 Hz.
+a raw-XML fallback for the uncertain states the reader drops), their resampling to 10 Hz, and the check that
+recorded positions and velocities agree under the declared time step (:func:`check_time_step`).
 """
 
 from __future__ import annotations
@@ -160,3 +161,62 @@ def _resample(times: np.ndarray, states: np.ndarray, query: np.ndarray) -> tuple
     for k in range(states.shape[1]):
         out[:, k] = np.interp(query, times, states[:, k])
     return out, valid
+
+
+#: accepted range of the time-step ratio (see :func:`time_step_ratio`)
+TIME_STEP_RATIO_RANGE = (0.8, 1.25)
+#: m/s: pairs of consecutive recorded states slower than this on average do not enter the time-step ratio
+_MOVING_SPEED = 1.0
+TIME_STEP_CHECKS = ("raise", "warn", "ignore")
+
+
+def time_step_ratio(tracks: list[tuple[np.ndarray, np.ndarray]]) -> tuple[float, int]:
+    """How far the recorded positions advance per step, relative to what the recorded speeds and the declared time
+    step say: the median over consecutive recorded states of moving vehicles of displacement / (dt * speed).
+
+    A consistent recording gives 1 (within noise); a file whose declared ``timeStepSize`` is k times too small
+    gives k (positions advance k times farther per step than speed * dt).
+
+    :param tracks: (times (T,) in seconds at the declared time step, states (T, 4) x, y, heading, speed)
+    :return: the ratio (nan when no vehicle moves at >= 1 m/s with a recorded speed) and the number of moving
+        vehicles it was measured on
+    """
+    ratios, vehicles = [], 0
+    for times, states in tracks:
+        if len(times) < 2:
+            continue
+        step = np.diff(times)
+        speed = 0.5 * (states[1:, 3] + states[:-1, 3])
+        moving = (speed >= _MOVING_SPEED) & (step > 0)
+        if not moving.any():
+            continue
+        vehicles += 1
+        disp = np.linalg.norm(np.diff(states[:, :2], axis=0), axis=1)
+        ratios.append(disp[moving] / (step[moving] * speed[moving]))
+    if not ratios:
+        return float("nan"), 0
+    return float(np.median(np.concatenate(ratios))), vehicles
+
+
+def check_time_step(path: Path, dt: float, tracks: list[tuple[np.ndarray, np.ndarray]], mode: str) -> float:
+    """Refuse (``mode="raise"``), report (``"warn"``) or accept (``"ignore"``) a file whose recorded positions and
+    speeds disagree under its declared time step (:func:`time_step_ratio` outside :data:`TIME_STEP_RATIO_RANGE`).
+
+    :return: the measured ratio (nan if nothing moves)
+    :raises CommonRoadImportError: naming the file, the time step and the ratio, with ``mode="raise"``
+    """
+    if mode == "ignore":
+        return float("nan")
+    ratio, vehicles = time_step_ratio(tracks)
+    lo, hi = TIME_STEP_RATIO_RANGE
+    if np.isfinite(ratio) and not lo <= ratio <= hi:
+        message = (
+            f"{path}: recorded positions and velocities disagree under the declared time step "
+            f"timeStepSize={dt:g} s: median displacement / (dt * speed) over {vehicles} moving vehicles is "
+            f"{ratio:.2f}, outside [{lo}, {hi}] (a time step of about {dt * ratio:.3g} s would fit); "
+            'pass check_time_step="warn" or "ignore" to load it anyway'
+        )
+        if mode == "raise":
+            raise CommonRoadImportError(message)
+        warnings.warn(message, stacklevel=4)
+    return ratio
