@@ -91,10 +91,10 @@ def main(argv: list[str] | None = None) -> None:
     plans = _plans(scenes, rng)
     n_plans = plans.shape[0] * plans.shape[1]
 
-    # 1. first call: the per-scene caches (map masks, reference proposals, human scores)
+    # 1. first call: the per-scene caches (map masks, PDM-Closed reference, human trajectory's scores)
     w0, c0 = time.perf_counter(), time.process_time()
     for scene in scenes:
-        scoring.get_cache(scene)
+        scoring.get_cache(scene).variant(True)  # maps, agents, PDM-Closed reference, human scores
     cache_wall, cache_cpu = time.perf_counter() - w0, time.process_time() - c0
 
     # 3. peak memory while scoring all plans at once

@@ -1,7 +1,7 @@
 """Planning rewards of the Run-then-Walk schedule: pure, vectorised functions of the metrics contract.
 
 Every scored plan yields a flat mapping of floats (or of numpy arrays, one entry per plan) with at least
-the keys of :data:`METRIC_KEYS` (SCORING.md section 8). The rewards below read those keys and nothing else,
+the keys of :data:`METRIC_KEYS` (docs/scoring.md section 8). The rewards below read those keys and nothing else,
 so they work for any environment that provides the contract, not only for ``rtw_drive``.
 
 - **Run** (:func:`run_planning_reward`): the PDM score, ``R_plan = PDMS``.
@@ -36,7 +36,7 @@ from typing import Any
 
 import numpy as np
 
-#: The metrics contract (SCORING.md section 8). Kept in sync with ``rtw_drive.METRIC_KEYS`` by a test:
+#: The metrics contract (docs/scoring.md section 8). Kept in sync with ``rtw_drive.METRIC_KEYS`` by a test:
 #: ``sb3_rtw`` does not import ``rtw_drive``.
 METRIC_KEYS: tuple[str, ...] = (
     "nc", "dac", "ddc", "tlc", "ep", "ttc", "comfort", "lk", "hc", "ec", "pdms", "epdms",
@@ -77,7 +77,7 @@ def metric(metrics: Mapping[str, Any], key: str) -> np.ndarray:
     except KeyError:
         raise KeyError(
             f"metrics lack the key {key!r} required by the reward: environments must provide the metrics contract "
-            f"(SCORING.md section 8) keys {', '.join(METRIC_KEYS)} in info['metrics']"
+            f"(docs/scoring.md section 8) keys {', '.join(METRIC_KEYS)} in info['metrics']"
         ) from None
     return np.asarray(value, dtype=np.float64)
 
@@ -90,7 +90,7 @@ def _check_terms(name: str, terms: Iterable[str], allow_empty: bool = False) -> 
         raise ValueError(f"{name} must name at least one metric key of {METRIC_KEYS}, got ()")
     unknown = [term for term in terms if term not in METRIC_KEYS]
     if unknown:
-        raise ValueError(f"{name} must be metric contract keys (SCORING.md section 8) {METRIC_KEYS}, got unknown {unknown}")
+        raise ValueError(f"{name} must be metric contract keys (docs/scoring.md sec. 8) {METRIC_KEYS}, got unknown {unknown}")
     return terms
 
 
@@ -108,7 +108,7 @@ def endpoint_reward(d_E: float | np.ndarray, delta: float = 10.0, eta: float = 0
     1 for an endpoint within ``2 delta`` of the human's, then ``eta`` less for every further ``delta`` metres,
     never below ``1 - eta K`` (0 for the default ``eta = 0.2``).
 
-    :param d_E: L1 distance(s) between the plan's and the human's last waypoint (SCORING.md section 7), >= 0;
+    :param d_E: L1 distance(s) between the plan's and the human's last waypoint (docs/scoring.md section 7), >= 0;
         ``inf`` (e.g. an invalid plan) gives the lowest reward
     :param delta: the endpoint step in metres, > 0
     :param eta: the reward decrement per step, in (0, 1)
@@ -131,7 +131,7 @@ def endpoint_reward(d_E: float | np.ndarray, delta: float = 10.0, eta: float = 0
 def run_planning_reward(metrics: Mapping[str, Any]) -> float | np.ndarray:
     """The Run planning reward: the PDM score ``metrics["pdms"]`` in [0, 1].
 
-    :param metrics: a metrics mapping (SCORING.md section 8), of floats or of arrays
+    :param metrics: a metrics mapping (docs/scoring.md section 8), of floats or of arrays
     """
     return _as_output(metric(metrics, "pdms"))
 
@@ -139,7 +139,7 @@ def run_planning_reward(metrics: Mapping[str, Any]) -> float | np.ndarray:
 def safety_gate(metrics: Mapping[str, Any], gate_terms: Iterable[str] = DEFAULT_GATE_TERMS) -> float | np.ndarray:
     """The Walk gate ``I_safe``: 1 where every gate term is > 0, else 0.
 
-    :param metrics: a metrics mapping (SCORING.md section 8)
+    :param metrics: a metrics mapping (docs/scoring.md section 8)
     :param gate_terms: the contract keys that must all be positive (default NC and DAC)
     """
     gate_terms = _check_terms("gate_terms", gate_terms)
@@ -161,7 +161,7 @@ def walk_planning_reward(
     With the defaults its range is [0, 3]: NC + DAC + the endpoint reward of ``metrics["endpoint_l1"]``,
     zeroed as a whole when the plan collides (``nc == 0``) or leaves the drivable area (``dac == 0``).
 
-    :param metrics: a metrics mapping (SCORING.md section 8), of floats or of arrays
+    :param metrics: a metrics mapping (docs/scoring.md section 8), of floats or of arrays
     :param delta: the endpoint step in metres (see :func:`endpoint_reward`)
     :param eta: the endpoint decrement per step (see :func:`endpoint_reward`)
     :param safety_terms: contract keys summed into the reward (the ablations: ``("dac",)``,
@@ -198,7 +198,7 @@ def mixed_planning_reward(
     with the default weights the mixed reward lies in [0, 1] too. This is the single-stage alternative to
     Run-then-Walk (recipe :func:`sb3_rtw.recipes.walk_and_run`, ReCogDrive-style one-stage training).
 
-    :param metrics: a metrics mapping (SCORING.md section 8), of floats or of arrays
+    :param metrics: a metrics mapping (docs/scoring.md section 8), of floats or of arrays
     :param run_weight: weight of the PDMS part, >= 0
     :param walk_weight: weight of the normalised Walk part, >= 0
     :param delta: see :func:`walk_planning_reward`

@@ -2,7 +2,7 @@
 
 Both wrappers hold named stage rewards (``{"run": "run", "walk": "walk"}``, or callables of a metrics mapping)
 and expose ``set_stage(name)``. At every step the env's own reward is replaced by the current stage's reward,
-computed from ``info["metrics"]`` (the metrics contract, SCORING.md section 8). The metrics themselves are
+computed from ``info["metrics"]`` (the metrics contract, docs/scoring.md section 8). The metrics themselves are
 passed through untouched; the wrappers add ``info["stage"]`` (the stage name) and ``info["env_reward"]``
 (the reward the env returned).
 
@@ -89,7 +89,7 @@ class _StageRewards:
         if self.missing_metrics == "env":
             return float(env_reward)
         raise KeyError(
-            f"a step's info has no {self.metrics_key!r} entry (the metrics contract, SCORING.md section 8) and "
+            f"a step's info has no {self.metrics_key!r} entry (the metrics contract, docs/scoring.md section 8) and "
             "missing_metrics='raise'; use missing_metrics='zero' or 'env' for envs that score only some steps"
         )
 

@@ -194,7 +194,7 @@ def test_total_reward_adds_aux_and_weights_planning():
 def test_missing_key_names_key_and_contract(fn, needed):
     metrics = make_metrics()
     del metrics[needed]
-    with pytest.raises(KeyError, match=rf"'{needed}'.*SCORING\.md section 8"):
+    with pytest.raises(KeyError, match=rf"'{needed}'.*docs/scoring\.md section 8"):
         fn(metrics)
 
 

@@ -2,8 +2,9 @@
 
 More than 500 (scene, plan) pairs: generated navtest scenes (``rtw_drive.make_scenes``) plus a few
 hand-built signalised intersections, each with near-human plans and with plans built deliberately to
-collide, leave the road, run a red light and brake hard. Discrete sub-scores must agree exactly, the
-continuous ones (EP, PDMS, EPDMS, progress, distances) to 1e-9.
+collide, leave the road, run a red light and brake hard, scored with the defaults (NAVSIM's quirks
+reproduced); and about 100 more scored with ``navsim_compat=False`` and an earlier plan each (EC).
+Discrete sub-scores must agree exactly, the continuous ones (EP, PDMS, EPDMS, progress, distances) to 1e-9.
 """
 
 import numpy as np
@@ -23,8 +24,10 @@ from rtw_drive.testing import (
 )
 
 N_NAVTEST = 34
+N_CORRECTED = 6  #: navtest scenes of the navsim_compat=False set
 EXACT = (
-    "nc", "dac", "ddc", "tlc", "ttc", "ttc_epdms", "comfort", "lk", "hc", "ec", "ec_available",
+    "nc", "nc_epdms", "dac", "ddc", "ddc_v1_1", "tlc", "ttc", "ttc_epdms", "comfort", "comfort_v2", "lk", "hc", "ec",
+    "ec_available",
     "collision_1s", "collision_2s", "collision_3s", "collision_1s_stp3", "collision_2s_stp3", "collision_3s_stp3",
     "collision_1s_valid", "collision_2s_valid", "collision_3s_valid",
 )  # fmt: skip
@@ -77,10 +80,8 @@ def _intersections(rng) -> list:
     return scenes
 
 
-@pytest.fixture(scope="module")
-def pairs():
-    rng = np.random.default_rng(2024)
-    scenes = rtw_drive.make_scenes("navtest", rtw_drive.suite_seeds("navtest")[:N_NAVTEST]) + _intersections(rng)
+def _score_pairs(scenes, rng, navsim_compat: bool = True, with_previous: bool = False):
+    """Both scorers on every plan of every scene: (fast dict of (N,) arrays, reference dicts, plan labels)."""
     all_plans, labels, index = [], [], []
     for s, scene in enumerate(scenes):
         plans, lab = _plans(scene, rng)
@@ -89,34 +90,65 @@ def pairs():
         index += [s] * len(plans)
     plans = np.stack(all_plans)
     index = np.asarray(index)
-    fast = score_flat(scenes, plans, index)
+    # plans made 0.5 s earlier (ego frame then): the same plans, perturbed
+    prev = plans + rng.normal(0.0, 0.3, plans.shape) * np.array([1.0, 0.3, 0.02]) if with_previous else None
+    fast = score_flat(scenes, plans, index, previous_plans=prev, navsim_compat=navsim_compat)
     slow = [None] * len(plans)
     for s, scene in enumerate(scenes):
         rows = np.flatnonzero(index == s)
-        for r, m in zip(rows, reference_score_batch(scene, plans[rows]), strict=True):
+        prev_rows = None if prev is None else prev[rows]
+        for r, m in zip(rows, reference_score_batch(scene, plans[rows], prev_rows, navsim_compat=navsim_compat), strict=True):
             slow[r] = m
     return fast, slow, labels
 
 
-def test_enough_pairs(pairs):
+@pytest.fixture(scope="module")
+def pairs():
+    rng = np.random.default_rng(2024)
+    scenes = rtw_drive.make_scenes("navtest", rtw_drive.suite_seeds("navtest")[:N_NAVTEST]) + _intersections(rng)
+    return _score_pairs(scenes, rng)
+
+
+@pytest.fixture(scope="module")
+def corrected_pairs():
+    """A smaller set scored with NAVSIM's quirks corrected (``navsim_compat=False``) and with earlier plans (EC)."""
+    rng = np.random.default_rng(7)
+    scenes = rtw_drive.make_scenes("navtest", rtw_drive.suite_seeds("navtest")[N_NAVTEST : N_NAVTEST + N_CORRECTED])
+    return _score_pairs(scenes + _intersections(rng)[:2], rng, navsim_compat=False, with_previous=True)
+
+
+def test_enough_pairs(pairs, corrected_pairs):
     _, slow, labels = pairs
     assert len(slow) >= 500
     for category in ("collide", "off_road", "red_light", "hard_brake"):
         assert labels.count(category) >= 8, category
+    _, slow, _ = corrected_pairs
+    assert len(slow) >= 90
+    ec = [m["ec"] for m in slow]
+    assert all(m["ec_available"] == 1.0 for m in slow) and 0.0 in ec and 1.0 in ec
 
 
-def test_scores_agree(pairs):
-    fast, slow, labels = pairs
-    worst = {}
-    for key in (*rtw_drive.METRIC_KEYS, *EXACT, *CLOSE):
+def disagreements(fast, slow) -> dict[str, list[int]]:
+    """Per key, the pairs where the two scorers differ (exactly for the discrete keys, beyond 1e-9 otherwise)."""
+    out = {}
+    for key in dict.fromkeys((*rtw_drive.METRIC_KEYS, *EXACT, *CLOSE)):
         ref = np.array([m[key] for m in slow])
-        diff = np.abs(fast[key] - ref)
-        worst[key] = float(diff.max())
-        bad = np.flatnonzero(diff > (0.0 if key in EXACT else TOLERANCE))
-        assert not len(bad), (
-            f"{key}: {len(bad)} pairs differ, e.g. pair {bad[0]} ({labels[bad[0]]}): {fast[key][bad[0]]} vs {ref[bad[0]]}"
-        )
-    print(f"\n{len(slow)} pairs; largest |fast - reference| per key: {worst}")
+        diff = np.abs(np.asarray(fast[key], dtype=np.float64) - ref)
+        bad = np.flatnonzero(~(diff <= (0.0 if key in EXACT else TOLERANCE)))
+        if len(bad):
+            out[key] = bad.tolist()
+    return out
+
+
+@pytest.mark.parametrize("which", ["pairs", "corrected_pairs"])
+def test_scores_agree(which, request):
+    fast, slow, labels = request.getfixturevalue(which)
+    bad = disagreements(fast, slow)
+    report = {
+        key: f"{len(rows)} pairs, e.g. pair {rows[0]} ({labels[rows[0]]}): {fast[key][rows[0]]} vs {slow[rows[0]][key]}"
+        for key, rows in bad.items()
+    }
+    assert not bad, f"{len(slow)} pairs; fast vs reference differ on: {report}"
 
 
 @pytest.mark.parametrize(

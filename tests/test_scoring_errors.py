@@ -83,3 +83,24 @@ def test_unknown_suite_lists_the_suites():
             call()
         for suite in rtw_drive.SUITES:
             assert suite in str(info.value)
+
+
+def test_score_takes_one_scene(scene):
+    """Issue 12 item 11: ``score(scene, plans)`` with one Scene and (G, 8, 3) plans gives (G,) arrays."""
+    plans = np.stack([constant_velocity_plan(10.0), constant_accel_plan(10.0, -2.0)])
+    one = rtw_drive.score(scene, plans)
+    many = rtw_drive.score([scene], plans[None])
+    assert set(one) == set(many)
+    for key in many:
+        assert one[key].shape == (2,), key
+        np.testing.assert_array_equal(one[key], many[key][0], err_msg=key)
+    with pytest.raises(ValueError, match=re.escape("(G, 8, 3)")):
+        rtw_drive.score(scene, plans[None])
+
+
+@pytest.mark.parametrize("bad", [None, 1, "yes"])
+def test_navsim_compat_must_be_a_bool(scene, bad):
+    with pytest.raises(ValueError, match="navsim_compat"):
+        rtw_drive.score([scene], np.zeros((1, 1, 8, 3)), navsim_compat=bad)
+    with pytest.raises(ValueError, match="navsim_compat"):
+        rtw_drive.Scorer(navsim_compat=bad)

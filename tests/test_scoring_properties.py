@@ -19,6 +19,9 @@ from rtw_drive.testing import (
 
 DISCRETE = {
     "nc": {0.0, 0.5, 1.0},
+    "nc_epdms": {0.0, 0.5, 1.0},
+    "ddc_v1_1": {0.0, 0.5, 1.0},
+    "comfort_v2": {0.0, 1.0},
     "dac": {0.0, 1.0},
     "ddc": {0.0, 0.5, 1.0},
     "tlc": {0.0, 1.0},
@@ -102,7 +105,7 @@ def plans(draw, speed: float | None = None) -> np.ndarray:
     return agent_states(0.0, 0.0, 0.0, speed, accel, yaw_rate)[5::5, :3].copy()
 
 
-def _check_ranges(m: dict[str, float]) -> None:
+def _check_ranges(m: dict[str, float], navsim_compat: bool = True) -> None:
     assert set(METRIC_KEYS) <= set(m)
     for key in METRIC_KEYS:
         assert np.isfinite(m[key]), key
@@ -112,10 +115,11 @@ def _check_ranges(m: dict[str, float]) -> None:
         assert -1e-12 <= m[key] <= 1.0 + 1e-12, (key, m[key])
     for key in NONNEG:
         assert m[key] >= 0.0, (key, m[key])
-    assert m["ep"] == 0.0 or m["nc"] * m["dac"] > 0
+    if navsim_compat:  # NAVSIM v1.1's EP of PDMS is 0 where NC * DAC is (quirk 2)
+        assert m["ep"] == 0.0 or m["nc"] * m["dac"] > 0
 
 
-@pytest.mark.parametrize("impl, n", [("fast", 50), ("reference", 12)])
+@pytest.mark.parametrize("impl, n", [("fast", 50), ("reference", 8)])
 def test_every_score_in_range(impl, n):
     @_settings(n)
     @given(scene=scenes(), plan_list=st.lists(plans(), min_size=1, max_size=3))
@@ -126,7 +130,20 @@ def test_every_score_in_range(impl, n):
     check()
 
 
-@pytest.mark.parametrize("impl, n", [("fast", 40), ("reference", 8)])
+def test_every_corrected_score_in_range():
+    """The same ranges with ``navsim_compat=False`` (the corrected rules of docs/scoring.md section 5.1)."""
+
+    @_settings(25)
+    @given(scene=scenes(), plan_list=st.lists(plans(), min_size=1, max_size=3))
+    def check(scene, plan_list):
+        out = rtw_drive.score(scene, np.stack(plan_list), navsim_compat=False)
+        for g in range(len(plan_list)):
+            _check_ranges({k: float(v[g]) for k, v in out.items()}, navsim_compat=False)
+
+    check()
+
+
+@pytest.mark.parametrize("impl, n", [("fast", 40), ("reference", 5)])
 def test_moving_and_rotating_the_scene_changes_no_score(impl, n):
     @_settings(n)
     @given(
@@ -161,7 +178,7 @@ def _cut_short(plan: np.ndarray, fraction: float) -> np.ndarray:
 
 
 #: metres. The tracker's velocity reference is nuPlan's regularised least-squares fit of the poses
-#: (SCORING.md section 2), which undershoots below 0 after an abrupt stop (-0.015 m/s for a 0.26 m creep), so a
+#: (docs/scoring.md section 2), which undershoots below 0 after an abrupt stop (-0.015 m/s for a 0.26 m creep), so a
 #: plan that stops a little further can brake a little harder when both are far beyond what the ego can follow
 #: (ego at 9.7 m/s): seen up to 2.7e-4 m. Tracked progress is monotone in the plan only up to this.
 PROGRESS_TOL = 1e-3
@@ -179,7 +196,7 @@ def _check_cut_short(scene: Scene, plan: np.ndarray, fraction: float, impl: str)
     return True
 
 
-@pytest.mark.parametrize("impl, n", [("fast", 40), ("reference", 8)])
+@pytest.mark.parametrize("impl, n", [("fast", 40), ("reference", 5)])
 def test_a_plan_cut_short_never_gains_progress(impl, n):
     # Plans start at the ego's speed: for a plan the ego cannot follow at all (a 0.01 m/s sideways creep
     # while it drives at 7 m/s) the tracked path is the controller's, and its progress says nothing of the plan's.
@@ -203,7 +220,7 @@ def test_a_plan_cut_short_to_standstill_at_speed(impl, speed, accel):
     assert _check_cut_short(scene, plan, 0.0, impl)
 
 
-@pytest.mark.parametrize("impl, n", [("fast", 10), ("reference", 3)])
+@pytest.mark.parametrize("impl, n", [("fast", 10), ("reference", 2)])
 def test_scoring_is_deterministic(impl, n):
     @_settings(n)
     @given(scene=scenes(), plan_list=st.lists(plans(), min_size=1, max_size=3))

@@ -1,4 +1,4 @@
-"""Unit tests per sub-score (SCORING.md section 3, 5, 6, 7) on hand-built scenes.
+"""Unit tests per sub-score (docs/scoring.md section 3, 5, 6, 7) on hand-built scenes.
 
 Every scene test runs against both scorers: the fast one (``rtw_drive.score``) and the per-plan
 reference (``rtw_drive.scoring.reference``).
@@ -13,6 +13,7 @@ from rtw_drive.scoring.metrics import comfort as fast_comfort
 from rtw_drive.testing import (
     IMPLEMENTATIONS,
     add_agent,
+    agent_states,
     constant_accel_plan,
     constant_velocity_plan,
     intersection,
@@ -31,13 +32,13 @@ def impl(request) -> str:
     return request.param
 
 
-def human_score(scene, implementation):
-    """The human trajectory's own scores, from the same implementation."""
+def human_filter_input(scene, implementation):
+    """The human trajectory tracked and scored alone (EPDMS rules): the human filter's input."""
     if implementation == "fast":
-        from rtw_drive.scoring import score_human
+        from rtw_drive.scoring import get_cache
 
-        return {k: float(v[0]) for k, v in score_human([scene]).items()}
-    return ref.reference_score_states(scene, scene.human_states)
+        return dict(get_cache(scene).variant(True).human)
+    return ref.reference_score_human(scene)
 
 
 # ------------------------------------------------------------------------------------------------ NC
@@ -74,11 +75,29 @@ def test_hitting_a_cone_gives_half(impl):
     assert m["pdms"] == pytest.approx(0.5 * (5 * m["ep"] + 5 * m["ttc"] + 2 * m["comfort"]) / 12)
 
 
-def test_agent_in_contact_at_start_is_ignored(impl):
+def test_agent_in_contact_at_start(impl):
+    # a stopped car already overlapping the ego at t = 0: NAVSIM v1.1 (PDMS) keeps it, so driving on is an
+    # at-fault collision; v2 (EPDMS) removes such agents from every step before scoring
     scene = straight_road(ego_speed=10.0)
-    add_agent(scene, "vehicle", x=20.0 + EGO_FRONT + 1.0, y=0.0, speed=0.0)  # already overlapping the ego
+    add_agent(scene, "vehicle", x=20.0 + EGO_FRONT + 1.0, y=0.0, speed=0.0)
     m = score_plan(scene, constant_velocity_plan(10.0), impl)
-    assert m["nc"] == 1.0 and m["ttc"] == 1.0
+    assert m["nc"] == 0.0 and m["ttc"] == 0.0 and m["pdms"] == 0.0
+    assert m["nc_epdms"] == 1.0 and m["ttc_epdms"] == 1.0 and m["epdms"] > 0.0
+
+
+def test_stopped_agent_is_judged_at_its_first_step(impl):
+    # a car that stands still when it first appears and then pulls out into the ego's side: NAVSIM takes it as
+    # a stopped track (at fault for the ego), although it moves at the contact
+    scene = straight_road(n_lanes=2, ego_speed=8.0)
+    x0 = 20.0 + 8.0 * 2.0  # where the ego's rear axle is at t = 2 s
+    states = agent_states(x0 + 1.461, 3.5, 0.0, 0.0)
+    t = np.arange(41) * 0.1
+    states[:, 1] = np.where(t < 1.5, 3.5, 3.5 - 2.2 * (t - 1.5))  # from 1.5 s it moves sideways at 2.2 m/s ...
+    states[:, 3] = np.where(t < 1.5, 0.0, 2.2)  # ... the speed the stopped test would see at the contact
+    states[:, 0] = x0 + 1.461 + 8.0 * np.maximum(t - 2.0, 0.0)  # and keeps pace with the ego after 2 s
+    add_agent(scene, "vehicle", 0.0, 0.0, states=states)
+    m = score_plan(scene, constant_velocity_plan(8.0), impl)
+    assert m["nc"] == 0.0 and m["nc_epdms"] == 0.0
 
 
 # ------------------------------------------------------------------------------------------------ DAC
@@ -184,23 +203,38 @@ def test_ttc_for_an_obstacle_the_plan_steers_around(impl):
     assert score_plan(free, lane_change_plan(10.0, 3.5, 2.0), impl)["ttc"] == 1.0
 
 
-def test_ttc_epdms_window_is_one_second(impl):
-    # a braking plan and a stopped car present only at t = 3.4 s, its rear between where the ego really is
-    # then and where the constant-speed projection from t = 2.5 s puts it: a TTC hit at t = 2.5 s (inside
-    # the 4 s of PDMS, outside the 1 s window of EPDMS) and no collision
-    scene = straight_road(ego_speed=10.0)
-    plan = constant_accel_plan(10.0, -2.0)
-    states = ref.track_plan(scene, plan)
-    projected = states[25, 0] + 0.9 * states[25, 3] + EGO_FRONT
-    actual = states[34, 0] + EGO_FRONT
-    assert projected - actual > 0.5
-    agent_states = np.zeros((41, 4))
-    agent_states[:, 0] = (projected + actual) / 2 + 2.25
-    agent = add_agent(scene, "vehicle", 0.0, 0.0, states=agent_states)
-    agent.valid = np.arange(41) == 34
-    m = score_plan(scene, plan, impl)
-    assert m["nc"] == 1.0
+def _score_states(scene, states, implementation):
+    """Closed-loop scores of given (41, 4) states (not tracked), from either implementation."""
+    if implementation == "fast":
+        from rtw_drive.scoring import score_states
+
+        return {k: float(v[0]) for k, v in score_states([scene], states[None], np.zeros(1, dtype=np.int64)).items()}
+    return ref.reference_score_states(scene, states)
+
+
+def test_ttc_horizons(impl):
+    # given states: the ego stands at its start, reporting 1 m/s up to 3.1 s and 10 m/s after; a car present only
+    # at t = 4 s stands 5 m ahead of its front bumper. Only the 0.6 s projection from t = 3.4 s (6 m) reaches it:
+    # a TTC hit for PDMS (NAVSIM v1.1 tests 0 ... 4 s), none for EPDMS (v2 tests 0 ... 3.1 s), and no collision
+    scene = straight_road(ego_speed=1.0)
+    states = np.zeros((41, 4))
+    states[:, :3] = scene.ego.pose
+    states[:, 3] = np.where(np.arange(41) <= 31, 1.0, 10.0)
+    agent = add_agent(scene, "vehicle", x=scene.ego.pose[0] + EGO_FRONT + 5.0 + 2.25, y=0.0, speed=0.0)
+    agent.valid = np.arange(41) == 40
+    m = _score_states(scene, states, impl)
+    assert m["nc"] == m["nc_epdms"] == 1.0
     assert m["ttc"] == 0.0 and m["ttc_epdms"] == 1.0
+
+
+def test_ttc_projects_a_reversing_ego_forward(impl):
+    # reversing at 2 m/s towards nothing, a parked car 0.3 m ahead of the front bumper: NAVSIM moves the
+    # footprint along the heading by |speed| dt, so the 0.3 s projection meets the car ahead
+    scene = straight_road(ego_speed=-2.0, human_speed=0.0)
+    add_agent(scene, "vehicle", x=20.0 + EGO_FRONT + 0.3 + 2.25, y=0.0, speed=0.0)
+    plan = np.column_stack([-2.0 * 0.5 * np.arange(1, 9), np.zeros(8), np.zeros(8)])
+    m = score_plan(scene, plan, impl)
+    assert m["nc"] == 1.0 and m["ttc"] == 0.0
 
 
 # ------------------------------------------------------------------------------------------------ comfort
@@ -318,29 +352,38 @@ def _aggregate_scenes():
     return [(a, plans), (b, plans), (c, plans)]
 
 
+def _epdms(sub: dict, ec_available: bool) -> float:
+    mult = sub["nc"] * sub["dac"] * sub["ddc"] * sub["tlc"]
+    weighted = 5 * sub["ep"] + 5 * sub["ttc"] + 2 * sub["lk"] + 2 * sub["hc"]
+    return mult * ((weighted + 2 * sub["ec"]) / 16 if ec_available else weighted / 14)
+
+
 def test_pdms_and_epdms_formulas(impl):
     for scene, plans in _aggregate_scenes():
-        human = human_score(scene, impl)
+        human = human_filter_input(scene, impl)
+        assert human["ep"] == human["hc"] == 1.0  # scored alone, without history
         for m in score_plans(scene, plans, impl):
             assert set(METRIC_KEYS) <= set(m)
             pdms = m["nc"] * m["dac"] * (5 * m["ep"] + 5 * m["ttc"] + 2 * m["comfort"]) / 12
             assert m["pdms"] == pytest.approx(pdms, abs=1e-12)
-            sub = {k: m[k] for k in ("nc", "dac", "ddc", "tlc", "lk", "hc", "ec")}
-            sub["ep"], sub["ttc"] = m["ep_epdms"], m["ttc_epdms"]
-            raw = sub["nc"] * sub["dac"] * sub["ddc"] * sub["tlc"]
-            raw *= (5 * sub["ep"] + 5 * sub["ttc"] + 2 * sub["lk"] + 2 * sub["hc"] + 2 * sub["ec"]) / 16
-            assert m["epdms_unfiltered"] == pytest.approx(raw, abs=1e-12)
-            hsub = {k: human[k] for k in ("nc", "dac", "ddc", "tlc", "lk", "hc", "ec")}
-            hsub["ep"], hsub["ttc"] = human["ep_epdms"], human["ttc_epdms"]
-            f = {k: 1.0 if hsub[k] == 0.0 else v for k, v in sub.items()}
-            filt = (
-                f["nc"]
-                * f["dac"]
-                * f["ddc"]
-                * f["tlc"]
-                * (5 * f["ep"] + 5 * f["ttc"] + 2 * f["lk"] + 2 * f["hc"] + 2 * f["ec"])
-            )
-            assert m["epdms"] == pytest.approx(filt / 16, abs=1e-12)
+            sub = {k: m[k] for k in ("dac", "ddc", "tlc", "lk", "hc", "ec")}
+            sub["nc"], sub["ep"], sub["ttc"] = m["nc_epdms"], m["ep_epdms"], m["ttc_epdms"]
+            assert m["ec_available"] == 0.0  # a single query: EC's weight is 0
+            assert m["epdms_unfiltered"] == pytest.approx(_epdms(sub, False), abs=1e-12)
+            f = {k: 1.0 if k != "ec" and human[k] == 0.0 else v for k, v in sub.items()}
+            assert m["epdms"] == pytest.approx(_epdms(f, False), abs=1e-12)
+
+
+def test_epdms_weighs_ec_when_available():
+    from rtw_drive.scoring import score
+
+    scene = straight_road(ego_speed=10.0)
+    plan = constant_velocity_plan(10.0)
+    m = {k: v[0] for k, v in score(scene, plan[None], previous_plans=plan[None]).items()}
+    sub = {k: m[k] for k in ("dac", "ddc", "tlc", "lk", "hc", "ec")}
+    sub["nc"], sub["ep"], sub["ttc"] = m["nc_epdms"], m["ep_epdms"], m["ttc_epdms"]
+    assert m["ec_available"] == 1.0
+    assert m["epdms_unfiltered"] == pytest.approx(_epdms(sub, True), abs=1e-12)
 
 
 def test_human_filter(impl):
@@ -348,7 +391,7 @@ def test_human_filter(impl):
     runner = intersection("straight", "red", ego_dist=20.0, ego_speed=8.0)
     stopper = intersection("straight", "red", ego_dist=20.0, ego_speed=8.0, human_accel=-3.0)
     plan = constant_velocity_plan(8.0)
-    assert human_score(runner, impl)["tlc"] == 0.0 and human_score(stopper, impl)["tlc"] == 1.0
+    assert human_filter_input(runner, impl)["tlc"] == 0.0 and human_filter_input(stopper, impl)["tlc"] == 1.0
     m_run, m_stop = score_plan(runner, plan, impl), score_plan(stopper, plan, impl)
     assert m_run["tlc"] == m_stop["tlc"] == 0.0
     assert m_stop["epdms"] == 0.0 and m_stop["epdms_unfiltered"] == 0.0
@@ -357,10 +400,14 @@ def test_human_filter(impl):
 
 
 def test_human_scores_well_on_hand_built_scenes(impl):
-    for scene in (straight_road(ego_speed=10.0), intersection("right", "green", ego_speed=6.0)):
-        h = human_score(scene, impl)
-        assert h["nc"] == h["dac"] == h["ddc"] == h["tlc"] == 1.0
-        assert h["pdms"] > 0.8
+    road = straight_road(ego_speed=10.0)
+    h = score_plan(road, road.human_plan, impl)
+    assert h["nc"] == h["dac"] == h["ddc"] == h["tlc"] == 1.0 and h["pdms"] > 0.8
+    # the tracked right turn puts the box centre 0.1 m over the centre line, outside the on-route exit lane,
+    # for 0.4 s (2.4 m of counted displacement): DDC 0.5, as NAVSIM counts it
+    turn = intersection("right", "green", ego_speed=6.0)
+    h = score_plan(turn, turn.human_plan, impl)
+    assert h["nc"] == h["dac"] == h["tlc"] == 1.0 and h["ddc"] == h["ddc_v1_1"] == 0.5 and h["pdms"] > 0.8
 
 
 # ------------------------------------------------------------------------------------------------ open loop

@@ -1,4 +1,4 @@
-"""Tests of the batched LQR tracker and kinematic bicycle (SCORING.md section 2)."""
+"""Tests of the batched LQR tracker and kinematic bicycle (docs/scoring.md section 2)."""
 
 import numpy as np
 import pytest
@@ -10,8 +10,9 @@ from rtw_drive.scoring.tracking import ACCEL, HEADING, SPEED, STEER, YAW_RATE, X
 DT = 0.1
 
 
-def _slow_profiles(poses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """One plan, written as nuPlan's matrix least squares (pinv), for comparison."""
+def _slow_profiles(poses: np.ndarray, navsim_compat: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """One plan, written as the matrix least squares (pinv), for comparison: nuPlan's banded difference matrix, or
+    with ``navsim_compat`` the matrix NAVSIM's batch tracker ends up with (docs/scoring.md section 5.1, quirk 1)."""
     m = len(poses) - 1
     d = np.diff(poses, axis=0)
     h = poses[:-1, 2]
@@ -21,9 +22,12 @@ def _slow_profiles(poses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
             w = DT if j == 0 else DT**2
             a[2 * i, j] = w * np.cos(h[i])
             a[2 * i + 1, j] = w * np.sin(h[i])
-    band = np.zeros((m - 2, m))
+    band = np.zeros((m - 2, m))  # column 0 is the initial speed, column 1 + i the acceleration a_i
     for r in range(m - 2):
-        band[r, r + 1], band[r, r + 2] = -1.0, 1.0
+        if navsim_compat and r < m - 3:  # quirk 1: the penalty falls on a_0 ... a_{m-4} themselves ...
+            band[r, 1 + r] = -1.0
+        else:  # ... and on a_{m-2} - a_{m-3}; nuPlan: on every a_{r+1} - a_r
+            band[r, 1 + r], band[r, 2 + r] = -1.0, 1.0
     x = np.linalg.pinv(a.T @ a + 1e-4 * band.T @ band) @ a.T @ d[:, :2].reshape(-1)
     vel = x[0] + np.concatenate([[0.0], np.cumsum(x[1:] * DT)])
     dh = wrap_angle(d[:, 2])
@@ -38,9 +42,11 @@ def _slow_profiles(poses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return vel, curv
 
 
-def _slow_track(reference: np.ndarray, v0: float, a0: float, yr0: float, st0: float) -> np.ndarray:
+def _slow_track(
+    reference: np.ndarray, v0: float, a0: float, yr0: float, st0: float, navsim_compat: bool = False
+) -> np.ndarray:
     """One plan, step by step, with explicit 3x3 matrices as nuPlan's LQRTracker and bicycle model."""
-    vel_p, curv_p = _slow_profiles(reference)
+    vel_p, curv_p = _slow_profiles(reference, navsim_compat)
     n_prof = len(vel_p)
     x, y, h, v, a, st, yr = *reference[0], v0, a0, st0, yr0
     rows = [[x, y, h, v, a, yr, st]]
@@ -91,18 +97,43 @@ def _arc_plans(speeds, curvatures, accel=0.0):
     return np.array(plans)
 
 
-def test_profiles_match_matrix_least_squares():
+@pytest.mark.parametrize("navsim_compat", [True, False])
+def test_profiles_match_matrix_least_squares(navsim_compat):
     rng = np.random.default_rng(0)
     plans = _arc_plans([3.0, 8.0, 14.0], [0.0, 0.02, -0.05]) + rng.normal(0, 0.05, (3, 8, 3))
     ref = interpolate_plan(plans, np.zeros(3))
-    vel, curv = tracking.fit_profiles(ref)
+    vel, curv = tracking.fit_profiles(ref, navsim_compat=navsim_compat)
     for i in range(3):
-        v_slow, c_slow = _slow_profiles(ref[i])
+        v_slow, c_slow = _slow_profiles(ref[i], navsim_compat)
         np.testing.assert_allclose(vel[i], v_slow, atol=1e-8)
         np.testing.assert_allclose(curv[i], c_slow, atol=1e-8)
 
 
-def test_batched_equals_step_by_step_reference():
+def test_navsim_difference_matrix():
+    """Quirk 1: rows 0 ... m - 4 penalise a_i itself, the last row a_{m-2} - a_{m-3}; nuPlan's is banded."""
+    m = 6
+    navsim = tracking.acceleration_difference_matrix(m, navsim_compat=True)
+    nuplan = tracking.acceleration_difference_matrix(m, navsim_compat=False)
+    np.testing.assert_array_equal(navsim, [[-1, 0, 0, 0, 0], [0, -1, 0, 0, 0], [0, 0, -1, 0, 0], [0, 0, 0, -1, 1]])
+    np.testing.assert_array_equal(nuplan, [[-1, 1, 0, 0, 0], [0, -1, 1, 0, 0], [0, 0, -1, 1, 0], [0, 0, 0, -1, 1]])
+
+
+def test_quirk_changes_the_tracked_path_of_an_extreme_plan():
+    # at 14.5 m/s, a plan creeping backwards and to the left with its heading turned by 2.43 rad (the fixture's
+    # worst case): NAVSIM's fit penalises the accelerations themselves, and the tracked paths part by metres
+    k = np.arange(1, 9)[:, None]
+    plan = np.concatenate([k * np.array([-0.085, 0.073]), np.full((8, 1), 2.43)], axis=1)[None]
+    out = {c: track(plan, np.zeros(3), np.full(1, 14.5), np.zeros(1), np.zeros(1), navsim_compat=c)[0] for c in (True, False)}
+    assert np.hypot(*(out[True][-1, :2] - out[False][-1, :2])) > 5.0
+    # a steady plan at the ego's own speed: the exact fit has no acceleration, both agree
+    steady = _arc_plans([15.0], [0.0])
+    same = {c: track(steady, np.zeros(3), np.full(1, 15.0), np.zeros(1), np.zeros(1), navsim_compat=c)[0]
+            for c in (True, False)}  # fmt: skip
+    np.testing.assert_allclose(same[True], same[False], atol=1e-9)
+
+
+@pytest.mark.parametrize("navsim_compat", [True, False])
+def test_batched_equals_step_by_step_reference(navsim_compat):
     rng = np.random.default_rng(1)
     speeds = np.array([0.0, 0.1, 5.0, 12.0, 20.0])
     plans = _arc_plans([0.0, 0.05, 6.0, 10.0, 22.0], [0.0, 0.0, 0.03, -0.02, 0.005], accel=0.3)
@@ -110,10 +141,10 @@ def test_batched_equals_step_by_step_reference():
     accel = np.array([0.0, 0.0, 0.5, -1.0, 0.2])
     yaw_rate = np.array([0.0, 0.0, 0.1, -0.05, 0.0])
     steer = tracking.initial_steering(speeds, yaw_rate)
-    out = track(plans, np.zeros(3), speeds, accel, yaw_rate)
+    out = track(plans, np.zeros(3), speeds, accel, yaw_rate, navsim_compat=navsim_compat)
     ref = interpolate_plan(plans, np.zeros(3))
     for i in range(len(plans)):
-        slow = _slow_track(ref[i], speeds[i], accel[i], yaw_rate[i], steer[i])
+        slow = _slow_track(ref[i], speeds[i], accel[i], yaw_rate[i], steer[i], navsim_compat)
         fields = [X, Y, HEADING, SPEED, ACCEL, YAW_RATE, STEER]
         np.testing.assert_allclose(out[i][:, fields], slow, atol=1e-7)
 

@@ -119,7 +119,7 @@ def test_missing_metrics_modes_and_episode_summary():
     assert info["episode"]["r"] == pytest.approx(final) and info["episode"]["env_r"] == pytest.approx(3 * ENV_REWARD)
     rewards, _ = run_episode("env")
     assert rewards[:2] == [ENV_REWARD, ENV_REWARD]
-    with pytest.raises(KeyError, match=r"SCORING\.md section 8"):
+    with pytest.raises(KeyError, match=r"docs/scoring\.md section 8"):
         run_episode("raise")
 
 
@@ -132,11 +132,11 @@ def test_missing_contract_key_raises():
 
     env = StageRewardWrapper(Incomplete(), ["walk"])
     env.reset(seed=0)
-    with pytest.raises(KeyError, match=r"'endpoint_l1'.*SCORING\.md section 8"):
+    with pytest.raises(KeyError, match=r"'endpoint_l1'.*docs/scoring\.md section 8"):
         env.step(np.zeros(2, np.float32))
     venv = VecStageRewardWrapper(DummyVecEnv([Incomplete, Incomplete]), ["walk"])
     venv.reset()
-    with pytest.raises(KeyError, match=r"'endpoint_l1'.*SCORING\.md section 8"):
+    with pytest.raises(KeyError, match=r"'endpoint_l1'.*docs/scoring\.md section 8"):
         venv.step(np.zeros((2, 2), np.float32))
 
 

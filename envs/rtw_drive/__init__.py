@@ -1,7 +1,7 @@
 """rtw_drive: driving scenes, NAVSIM-style scoring, and gymnasium / SB3 environments.
 
 ``rtw_drive`` knows nothing of ``sb3_rtw``: the two meet only in the metrics contract
-(``METRIC_KEYS``, SCORING.md section 8).
+(``METRIC_KEYS``, docs/scoring.md section 8).
 """
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ from rtw_drive.scenes.scene import Agent, DrivableArea, EgoState, Lane, Scene, S
 
 __version__ = "0.1.0"
 
-#: The metrics contract (SCORING.md section 8): every scored plan yields at least these keys.
+#: The metrics contract (docs/scoring.md section 8): every scored plan yields at least these keys.
 METRIC_KEYS: tuple[str, ...] = (
     "nc", "dac", "ddc", "tlc", "ep", "ttc", "comfort", "lk", "hc", "ec", "pdms", "epdms",
     "endpoint_l1", "l2_1s", "l2_2s", "l2_3s", "collision_1s", "collision_2s", "collision_3s",

@@ -7,9 +7,9 @@ heading, as in NAVSIM's tables):
 
 - PDMS table (NAVSIM v1.1): NC DAC EP TTC C PDMS, the mean over scenes x 100;
 - EPDMS table (NAVSIM v2): NC DAC DDC TLC EP TTC LK HC EC EPDMS, mean x 100, **with the human filter
-  on** (SCORING.md section 5: a sub-score the human gets exactly 0 on counts as 1 for every row, and
+  on** (docs/scoring.md section 5: a sub-score the human gets exactly 0 on counts as 1 for every row, and
   EPDMS is recomputed from the filtered sub-scores);
-- open-loop table (nuScenes style, SCORING.md section 6): L2 (m) at 1 / 2 / 3 s and collision rate (%)
+- open-loop table (nuScenes style, docs/scoring.md section 6): L2 (m) at 1 / 2 / 3 s and collision rate (%)
   at 1 / 2 / 3 s of the untracked plan footprint against the agents' boxes, each in the two named
   conventions "uniad" (the value at that time) and "stp3" (the mean over the 0.5 s waypoints up to that
   time), with their averages. Scene waypoints where the human footprint itself overlaps an agent are
@@ -31,7 +31,7 @@ from rtw_drive.scenes.vehicle import EGO_FRONT, EGO_REAR, EGO_WIDTH
 
 PDMS_COLUMNS = ("nc", "dac", "ep", "ttc", "comfort", "pdms")
 EPDMS_COLUMNS = ("nc", "dac", "ddc", "tlc", "ep", "ttc", "lk", "hc", "ec", "epdms")
-#: sub-scores the human filter applies to (SCORING.md section 5)
+#: sub-scores the human filter applies to (docs/scoring.md section 5)
 FILTERED_KEYS = ("nc", "dac", "ddc", "tlc", "ep", "ttc", "lk", "hc", "ec")
 CONVENTIONS = ("uniad", "stp3")
 HORIZONS = (1, 2, 3)
@@ -81,7 +81,10 @@ def human_plans(scenes: Sequence[Scene]) -> np.ndarray:
 
 
 def _is_sb3_model(planner: Any) -> bool:
-    return hasattr(planner, "predict") and hasattr(planner, "policy")
+    """An SB3 model or a bare SB3 policy (``BasePolicy.load(path)``): ``predict(obs, deterministic=True)``."""
+    if hasattr(planner, "predict") and hasattr(planner, "policy"):
+        return True
+    return hasattr(planner, "predict") and hasattr(planner, "observation_space") and hasattr(planner, "action_space")
 
 
 def _obs_kind_of(planner: Any, default: str) -> str:
@@ -173,11 +176,15 @@ def open_loop_metrics(scenes: Sequence[Scene], plans: np.ndarray, human_collides
 
 
 # -------------------------------------------------------------------------------------- result
-def human_filter(metrics: dict[str, np.ndarray], human: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-    """Apply NAVSIM v2's human filter: sub-scores the human gets exactly 0 on become 1; EPDMS recomputed."""
+def human_filter(
+    metrics: dict[str, np.ndarray], human: dict[str, np.ndarray], ec_available: np.ndarray | float = 1.0
+) -> dict[str, np.ndarray]:
+    """Apply NAVSIM v2's human filter: sub-scores the human gets exactly 0 on become 1; EPDMS recomputed (EC's weight
+    0 where ``ec_available`` is 0, docs/scoring.md section 5)."""
     out = {k: np.where(human[k] == 0.0, 1.0, metrics[k]) for k in FILTERED_KEYS}
     mult = out["nc"] * out["dac"] * out["ddc"] * out["tlc"]
-    out["epdms"] = mult * (5 * out["ep"] + 5 * out["ttc"] + 2 * out["lk"] + 2 * out["hc"] + 2 * out["ec"]) / 16.0
+    w_ec = 2.0 * np.asarray(ec_available, dtype=np.float64)
+    out["epdms"] = mult * (5 * out["ep"] + 5 * out["ttc"] + 2 * out["lk"] + 2 * out["hc"] + w_ec * out["ec"]) / (14.0 + w_ec)
     return out
 
 
@@ -267,8 +274,10 @@ def _md_table(header: list[str], body: list[list[Any]], digits: int = 1) -> list
 
 
 def epdms_subscores(metrics: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-    """The EPDMS sub-scores of scorer output: EP and TTC in their EPDMS variants (``ep_epdms``, ``ttc_epdms``)."""
+    """The EPDMS sub-scores of scorer output: NC, EP and TTC in their EPDMS variants (``nc_epdms``, ``ep_epdms``,
+    ``ttc_epdms``)."""
     sub = {k: np.asarray(metrics[k], dtype=np.float64) for k in FILTERED_KEYS}
+    sub["nc"] = np.asarray(metrics.get("nc_epdms", metrics["nc"]), dtype=np.float64)
     sub["ep"] = np.asarray(metrics.get("ep_epdms", metrics["ep"]), dtype=np.float64)
     sub["ttc"] = np.asarray(metrics.get("ttc_epdms", metrics["ttc"]), dtype=np.float64)
     return sub
@@ -321,6 +330,7 @@ def evaluate(
     obs: str = "vector",
     on_invalid: str = "raise",
     baselines: bool = True,
+    progress_bar: bool = False,
 ) -> EvalResult:
     """Evaluate a planner on the first ``n_scenes`` query seeds of ``suite`` (or on ``scenes``).
 
@@ -335,6 +345,7 @@ def evaluate(
     :param obs: observation kind for a callable planner ("vector", "bev" or "dict")
     :param on_invalid: "raise" or "zero" for NaN / inf plans of the planner
     :param baselines: add the "Human" and "Constant velocity" rows
+    :param progress_bar: show a tqdm progress bar over the planner's and the scorer's batches
     """
     if on_invalid not in ON_INVALID:
         raise ValueError(f"on_invalid must be one of {list(ON_INVALID)}, got {on_invalid!r}")
@@ -348,6 +359,10 @@ def evaluate(
     seeds = store.seeds if n_scenes is None else store.seeds[: int(n_scenes)]
     if n_scenes is not None and (int(n_scenes) < 1 or int(n_scenes) > len(store.seeds)):
         raise ValueError(f"n_scenes must be in [1, {len(store.seeds)}], got {n_scenes}")
+    from tqdm.auto import tqdm
+
+    n_rows = (planner is not None) + 2 * bool(baselines)
+    bar = tqdm(total=len(seeds) * (1 + n_rows), desc=f"evaluate {name}", unit="scene", disable=not progress_bar)
     store.prefetch(seeds)
     scene_list = [store.scene(s) for s in seeds]
     kind = _obs_kind_of(planner, obs)
@@ -359,7 +374,10 @@ def evaluate(
             items = [store.observation(s, kind) for s in seeds[b : b + batch_size]]
             batch = {k: np.stack([it[k] for it in items]) for k in items[0]} if kind == "dict" else np.stack(items)
             chunks.append(run_planner(planner, batch))
+            bar.update(len(items))
         plan_sets[name] = np.concatenate(chunks)
+    else:
+        bar.update(len(seeds))
     human = human_plans(scene_list)
     baseline_sets: dict[str, np.ndarray] = {}
     if baselines:
@@ -375,27 +393,26 @@ def evaluate(
         for b in range(0, n, batch_size):
             idx = np.arange(len(arr[b : b + batch_size]))
             parts.append(score_plans(scene_list[b : b + batch_size], arr[b : b + batch_size], idx, bad[b : b + batch_size]))
+            bar.update(len(idx))
         metrics[row] = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+    bar.close()
 
-    # the human row: the logged trajectory scored directly (as the scorer's human filter sees it), with the
-    # open-loop values of the human plan
-    from rtw_drive.scoring import score_human
+    # the human row: the human plan scored as any plan (tracked), with the open-loop values of the human plan
+    from rtw_drive.scoring import human_filter_input, score_human
 
     human_direct = {k: np.asarray(v, dtype=np.float64) for k, v in score_human(scene_list).items()}
     if HUMAN in metrics:
         closed_loop = {k: v for k, v in human_direct.items() if not k.startswith(("l2_", "collision_"))}
         metrics[HUMAN] = {**metrics[HUMAN], **closed_loop}
-    human_sub = epdms_subscores(human_direct)
+    # the filter's input: the human plan tracked and scored alone (EP = HC = 1; EC is not filtered)
+    human_sub = {**human_filter_input(scene_list), "ec": np.ones(n)}
 
     human_col = None
     rows, per_scene = {}, {}
     for row, plans in plan_sets.items():
         m = metrics[row]
-        if row == HUMAN:  # the human is not filtered against itself
-            sub = dict(human_sub)
-            sub["epdms"] = m["epdms"]
-        else:
-            sub = human_filter(epdms_subscores(m), human_sub)
+        # every row, the human's own included, is filtered as the scorer filters it
+        sub = human_filter(epdms_subscores(m), human_sub, m.get("ec_available", 1.0))
         ol = scorer_open_loop(m)
         if ol is None:  # a scorer without per-convention keys: compute them here
             if human_col is None:

@@ -1,6 +1,6 @@
 """Builders for small hand-made scenes and plans, for tests and examples.
 
-Every builder returns a valid :class:`rtw_drive.Scene` (world frame, SCORING.md conventions): lanes run in
+Every builder returns a valid :class:`rtw_drive.Scene` (world frame, docs/scoring.md conventions): lanes run in
 their driving direction, agents carry 41 states ``(x, y, heading, speed)`` of their box centre at 10 Hz,
 the ego pose is its rear axle, and the human trajectory defaults to driving the route at the ego's speed.
 

@@ -5,7 +5,7 @@ real maps (arbitrary lane polylines, non-convex drivable areas, lane connectors)
 generated ones. All coordinates are in one scene (world) frame, in metres and radians; plans are
 given in the ego's rear-axle frame at t = 0 and transformed with :meth:`Scene.plan_to_world`.
 
-Time: 41 states at 10 Hz over 4 s (index 0 is t = 0), see ``../shared/SCORING.md`` section 1.
+Time: 41 states at 10 Hz over 4 s (index 0 is t = 0), see ``docs/scoring.md`` section 1.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Ego vehicle parameters (the Chrysler Pacifica NAVSIM uses), SCORING.md section 1."""
+"""Ego vehicle parameters (the Chrysler Pacifica NAVSIM uses), docs/scoring.md section 1."""
 
 EGO_WIDTH = 2.297
 EGO_FRONT = 4.049  #: rear axle to front bumper

@@ -1,5 +1,5 @@
 """Aggregation: EP, PDMS and EPDMS from the raw sub-scores, the keys of a result, and the values an invalid
-plan gets.
+plan gets (docs/scoring.md sections 3 and 5).
 """
 
 from __future__ import annotations
@@ -12,41 +12,60 @@ from rtw_drive.scoring.metrics import (
     open_loop,
     progress,
 )
-from rtw_drive.scoring.tracking import (
-    ACCEL,
-    HEADING,
-    SPEED,
-    YAW_RATE,
-)
 
 CONVENTIONS = open_loop.CONVENTIONS
 
 
 SCORE_KEYS = ("nc", "dac", "ddc", "tlc", "ep", "ttc", "comfort", "lk", "hc", "ec", "pdms", "epdms")
-EXTRA_KEYS = ("ep_epdms", "ttc_epdms", "epdms_unfiltered", "progress", "ec_available", "invalid")
+#: Keys beyond the metrics contract: the EPDMS variants of NC, EP and TTC (``nc``, ``ep`` and ``ttc`` are the PDMS
+#: ones), v1.1's reported DDC, the v2 / nuPlan comfort test without history, the unfiltered EPDMS, raw progress
+#: (m), whether EC had an earlier plan, whether the plan was invalid.
+EXTRA_KEYS = (
+    "nc_epdms", "ep_epdms", "ttc_epdms", "ddc_v1_1", "comfort_v2", "epdms_unfiltered", "progress", "ec_available",
+    "invalid",
+)  # fmt: skip
+#: Keys of :func:`_finish` that an invalid plan gets 0 for.
+_ZEROED = (*SCORE_KEYS, "nc_epdms", "ep_epdms", "ttc_epdms", "ddc_v1_1", "comfort_v2", "epdms_unfiltered", "progress")
 
 
-def _comfort_inputs(states: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    return states[..., ACCEL], states[..., SPEED] * states[..., YAW_RATE], states[..., HEADING]
+def pdms_multiplier(raw: dict[str, np.ndarray]) -> np.ndarray:
+    """NC * DAC (PDMS, NAVSIM v1.1)."""
+    return raw["nc"] * raw["dac"]
 
 
-def _finish(raw: dict[str, np.ndarray], best: np.ndarray, best_e: np.ndarray, hc: np.ndarray, ec: np.ndarray,
-            c: np.ndarray) -> dict[str, np.ndarray]:  # fmt: skip
-    """EP and aggregates from raw sub-scores."""
+def epdms_multiplier(raw: dict[str, np.ndarray]) -> np.ndarray:
+    """NC * DAC * DDC * TLC (EPDMS, NAVSIM v2; its NC without the agents touching the ego at t = 0)."""
+    return raw["nc_epdms"] * raw["dac"] * raw["ddc"] * raw["tlc"]
+
+
+def _finish(
+    raw: dict[str, np.ndarray],
+    ref_pdms: np.ndarray,
+    ref_epdms: np.ndarray,
+    hc: np.ndarray,
+    ec: np.ndarray,
+    ec_available: np.ndarray,
+    navsim_compat: bool = True,
+) -> dict[str, np.ndarray]:
+    """EP and the aggregates from the raw sub-scores of :func:`rtw_drive.scoring.passes._score_batch`.
+
+    :param ref_pdms: (N,) the reference trajectory's multiplied progress m_ref * progress_ref, PDMS rules
+    :param ref_epdms: (N,) the same with the EPDMS rules
+    :param navsim_compat: PDMS's EP with NAVSIM v1.1's rule (quirk 2) or, False, with the EPDMS rule
+    """
     out = dict(raw)
-    out["comfort"], out["hc"], out["ec"] = c, hc, ec
-    out["ep"] = progress.ego_progress(raw["progress"], raw["nc"] * raw["dac"], best)
-    out["ep_epdms"] = progress.ego_progress(raw["progress"], raw["nc"] * raw["dac"] * raw["ddc"] * raw["tlc"], best_e)
-    out["pdms"] = aggregate.pdms(raw["nc"], raw["dac"], out["ep"], raw["ttc"], c)
-    out["epdms_unfiltered"] = aggregate.epdms(
-        raw["nc"], raw["dac"], raw["ddc"], raw["tlc"], out["ep_epdms"], raw["ttc_epdms"], raw["lk"], hc, ec
-    )
+    out["hc"], out["ec"], out["ec_available"] = hc, ec, ec_available
+    out["ep"] = progress.ego_progress_pdms(raw["progress"], pdms_multiplier(raw), ref_pdms, navsim_compat=navsim_compat)
+    out["ep_epdms"] = progress.ego_progress_epdms(raw["progress"], epdms_multiplier(raw), ref_epdms)
+    out["pdms"] = aggregate.pdms(raw["nc"], raw["dac"], out["ep"], raw["ttc"], raw["comfort"])
+    out["epdms_unfiltered"] = aggregate.epdms(**_epdms_sub(out), ec_available=ec_available)
     return out
 
 
 def _epdms_sub(d: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """The nine EPDMS sub-scores of a result (its EPDMS variants of NC, EP and TTC)."""
     sub = {k: d[k] for k in aggregate.EPDMS_KEYS}
-    sub["ep"], sub["ttc"] = d["ep_epdms"], d["ttc_epdms"]
+    sub["nc"], sub["ep"], sub["ttc"] = d["nc_epdms"], d["ep_epdms"], d["ttc_epdms"]
     return sub
 
 
@@ -63,7 +82,7 @@ def _apply_invalid(out: dict[str, np.ndarray], invalid: np.ndarray) -> None:
     out["invalid"] = invalid.astype(np.float64)
     if not invalid.any():
         return
-    for k in (*SCORE_KEYS, "ep_epdms", "ttc_epdms", "epdms_unfiltered", "progress"):
+    for k in _ZEROED:
         out[k] = np.where(invalid, 0.0, out[k])
     for k in list(out):
         if k.startswith("collision_") and "_valid" not in k:

@@ -1,5 +1,10 @@
 """The public scoring API: :func:`score`, its flat core :func:`score_flat`, :func:`score_human`,
-:func:`score_states` and :class:`Scorer`.
+:func:`score_states`, :func:`track_plans` and :class:`Scorer`.
+
+Every function takes ``navsim_compat``: True (the default) reproduces NAVSIM's released code, its known quirks
+included (docs/scoring.md section 5.1), so that numbers are comparable with published NAVSIM results; False
+gives the corrected behaviour (nuPlan's speed-profile fit, the EPDMS rule for PDMS's EP, the scene's yaw rate
+and a matching steering angle at t = 0), to be reported as such.
 """
 
 from __future__ import annotations
@@ -11,19 +16,25 @@ import numpy as np
 
 from rtw_drive import METRIC_KEYS
 from rtw_drive.scenes.scene import N_PLAN, N_STATES, Scene
-from rtw_drive.scoring.aggregation import EXTRA_KEYS, _apply_invalid, _comfort_inputs, _empty_keys, _epdms_sub, _finish
-from rtw_drive.scoring.batch import _Batch, _check_on_invalid, _get_batch, _sanitize, _states_from_human, _to_world
-from rtw_drive.scoring.cache import _CACHE_KEY, SceneCache, _fingerprint, get_cache
-from rtw_drive.scoring.metrics import (
-    aggregate,
-    comfort,
-    open_loop,
+from rtw_drive.scoring.aggregation import EXTRA_KEYS, _apply_invalid, _empty_keys, _epdms_sub, _finish
+from rtw_drive.scoring.batch import _Batch, _check_on_invalid, _get_batch, _sanitize, _states_from_xyhv, _to_world
+from rtw_drive.scoring.cache import (
+    _CACHE_KEY,
+    SceneCache,
+    _fingerprint,
+    get_cache,
+    reference_progress,
+    track_scene_plans,
 )
-from rtw_drive.scoring.passes import _extended_comfort, _open_loop_into, _score_batch
-from rtw_drive.scoring.tracking import (
-    N_STATE_FIELDS,
-    track,
-)
+from rtw_drive.scoring.metrics import aggregate, open_loop
+from rtw_drive.scoring.passes import _extended_comfort, _history_comfort, _open_loop_into, _score_batch
+from rtw_drive.scoring.tracking import N_STATE_FIELDS, track
+
+
+def _check_compat(navsim_compat: bool) -> bool:
+    if not isinstance(navsim_compat, (bool, np.bool_)):
+        raise ValueError(f"navsim_compat must be True or False, got {navsim_compat!r}")
+    return bool(navsim_compat)
 
 
 def score_flat(
@@ -33,6 +44,8 @@ def score_flat(
     *,
     on_invalid: str = "raise",
     previous_plans: np.ndarray | None = None,
+    navsim_compat: bool = True,
+    references: Sequence[np.ndarray | None] | None = None,
 ) -> dict[str, np.ndarray]:
     """Score N plans, each against its own scene (the flat core of :func:`score`).
 
@@ -41,9 +54,12 @@ def score_flat(
     :param scene_index: (N,) index into ``scenes`` for each plan
     :param on_invalid: "raise" (ValueError on NaN / inf) or "zero" (score 0 and ``invalid`` = 1)
     :param previous_plans: optional (N, 8, 3) plans made 0.5 s earlier (for EC); rows with NaN mean "none"
+    :param navsim_compat: True (default) reproduces NAVSIM, its quirks included; False the corrected rules
+    :param references: optional reference trajectories for EP, one entry per scene (see :func:`score`)
     :return: every key of ``rtw_drive.METRIC_KEYS`` plus the extras, each an (N,) float array
     """
     _check_on_invalid(on_invalid)
+    navsim_compat = _check_compat(navsim_compat)
     plans = np.asarray(plans, dtype=np.float64)
     if plans.ndim != 3 or plans.shape[1:] != (N_PLAN, 3):
         raise ValueError(f"plans must have shape (N, {N_PLAN}, 3), got {plans.shape}")
@@ -57,71 +73,97 @@ def score_flat(
     plans, invalid = _sanitize(plans, on_invalid)
     used, cidx = np.unique(scene_index, return_inverse=True)
     caches = [get_cache(scenes[i]) for i in used]
+    refs = reference_progress(caches, used, references, len(scenes), navsim_compat)
     # The scorer creates few but short-lived shapely objects; a cyclic-GC pass over everything the caches
     # hold would cost more than the scoring itself, so collection waits until the call returns.
     gc_enabled = gc.isenabled()
     gc.disable()
     try:
-        return _score_core(caches, cidx.astype(np.int64).reshape(-1), plans, invalid, previous_plans)
+        return _score_core(caches, cidx.astype(np.int64).reshape(-1), plans, invalid, previous_plans, navsim_compat, refs)
     finally:
         if gc_enabled:
             gc.enable()
 
 
-def _human_table(batch: _Batch, cidx: np.ndarray) -> dict[str, np.ndarray]:
-    return {k: batch.take(f"human:{k}", cidx) for k in aggregate.EPDMS_KEYS}
+def _human_table(batch: _Batch, cidx: np.ndarray, navsim_compat: bool) -> dict[str, np.ndarray]:
+    return {k: batch.take_variant(f"human:{k}", cidx, navsim_compat) for k in aggregate.FILTERED_KEYS}
+
+
+def _track(batch: _Batch, cidx: np.ndarray, plans: np.ndarray, navsim_compat: bool) -> tuple[np.ndarray, np.ndarray]:
+    poses = batch.take("pose", cidx)
+    init = batch.take_variant("init", cidx, navsim_compat)
+    world = _to_world(poses[:, None, :], plans)
+    states = track(world, poses, init[:, 0], init[:, 1], init[:, 2], init[:, 3], navsim_compat=navsim_compat)
+    return states, poses
+
+
+def _score_states_core(batch: _Batch, cidx: np.ndarray, states: np.ndarray, ec: np.ndarray, ec_available: np.ndarray,
+                       navsim_compat: bool, refs: tuple[np.ndarray, np.ndarray] | None = None,
+                       ) -> dict[str, np.ndarray]:  # fmt: skip
+    raw = _score_batch(batch, cidx, states)
+    hc = _history_comfort(batch, cidx, states)
+    if refs is None:  # the scenes' own PDM-Closed references; else given ones (cache.reference_progress)
+        ref_p = batch.take_variant("ref_pdms", cidx, navsim_compat)
+        ref_e = batch.take_variant("ref_epdms", cidx, navsim_compat)
+    else:
+        ref_p, ref_e = refs[0][cidx], refs[1][cidx]
+    out = _finish(raw, ref_p, ref_e, hc, ec, ec_available, navsim_compat)
+    out["epdms"] = aggregate.filtered_epdms(_epdms_sub(out), _human_table(batch, cidx, navsim_compat), ec_available)
+    return out
 
 
 def _score_core(caches: list[SceneCache], cidx: np.ndarray, plans: np.ndarray, invalid: np.ndarray,
-                previous_plans: np.ndarray | None) -> dict[str, np.ndarray]:  # fmt: skip
+                previous_plans: np.ndarray | None, navsim_compat: bool,
+                refs: tuple[np.ndarray, np.ndarray] | None = None) -> dict[str, np.ndarray]:  # fmt: skip
     n = len(plans)
     if n == 0:
         return {k: np.zeros(0) for k in _empty_keys()}
     batch = _get_batch(caches)
-    poses = batch.take("pose", cidx)
-    init = batch.take("init", cidx)
-    world = _to_world(poses[:, None, :], plans)
-    states = track(world, poses, init[:, 0], init[:, 1], init[:, 2], init[:, 3])
-    raw = _score_batch(batch, cidx, states)
-    best = batch.take("best_progress", cidx)
-    best_e = batch.take("best_progress_epdms", cidx)
-    lon, lat, head = _comfort_inputs(states)
-    sig = comfort.comfort_signals(lon, lat, head)
-    c = comfort.is_comfortable(sig).astype(np.float64)
-    hc = comfort.history_comfort(
-        batch.take("past_lon", cidx),
-        batch.take("past_lat", cidx),
-        batch.take("past_heading", cidx),
-        lon,
-        lat,
-        head,
-    )
-    ec, ec_available = _extended_comfort(batch, cidx, sig, previous_plans)
-    out = _finish(raw, best, best_e, hc, ec, c)
-    out["epdms"] = aggregate.filtered_epdms(_epdms_sub(out), _human_table(batch, cidx))
-    out["ec_available"] = ec_available
+    states, poses = _track(batch, cidx, plans, navsim_compat)
+    ec, ec_available = _extended_comfort(batch, cidx, states, previous_plans, navsim_compat)
+    out = _score_states_core(batch, cidx, states, ec, ec_available, navsim_compat, refs)
     _open_loop_into(out, batch, caches, cidx, plans, poses)
     _apply_invalid(out, invalid)
     return out
 
 
 def score(
-    scenes: Sequence[Scene],
+    scenes: Sequence[Scene] | Scene,
     plans: np.ndarray,
     *,
     on_invalid: str = "raise",
     previous_plans: np.ndarray | None = None,
+    navsim_compat: bool = True,
+    references: Sequence[np.ndarray | None] | np.ndarray | None = None,
 ) -> dict[str, np.ndarray]:
-    """Score G plans for each of S scenes.
+    """Score G plans for each of S scenes, or G plans of one scene.
 
-    :param scenes: S scenes
-    :param plans: (S, G, 8, 3) ego-frame plans (poses at 0.5 s ... 4.0 s)
+    :param scenes: S scenes, or one :class:`~rtw_drive.Scene`
+    :param plans: (S, G, 8, 3) ego-frame plans (poses at 0.5 s ... 4.0 s); (G, 8, 3) for one scene
     :param on_invalid: "raise" (default: ValueError on NaN / inf) or "zero" (score 0, ``invalid`` = 1)
-    :param previous_plans: optional (S, G, 8, 3) plans made 0.5 s earlier (for EC)
-    :return: every key of ``rtw_drive.METRIC_KEYS`` plus extras (``ec_available``, ``invalid``, ``progress``,
-        ``ep_epdms``, ``ttc_epdms``, ``epdms_unfiltered``, per-convention open-loop keys), each (S, G)
+    :param previous_plans: optional plans made 0.5 s earlier (for EC), the shape of ``plans``
+    :param navsim_compat: True (default) reproduces NAVSIM, its quirks included (docs/scoring.md section 5.1);
+        False the corrected rules
+    :param references: optional reference trajectories for EP instead of the scenes' own PDM-Closed ones
+        (docs/scoring.md section 4): one entry per scene, None (the scene's own) or a (K, 41, 3) array of
+        world-frame rear-axle poses at t = 0, 0.1, ..., 4 s; K = 1 is the reference itself, K > 1 candidates that
+        PDM-Closed's selection picks from (per version, against its forecast). Either way the reference is tracked
+        from the ego state and scored on the scene's future like a plan. For one scene: None or one array.
+        Results are kept on the scene's cache per content, so repeated calls with the same arrays are cheap
+    :return: every key of ``rtw_drive.METRIC_KEYS`` plus extras (``nc_epdms``, ``ep_epdms``, ``ttc_epdms``,
+        ``ddc_v1_1``, ``comfort_v2``, ``epdms_unfiltered``, ``progress``, ``ec_available``, ``invalid``,
+        per-convention open-loop keys), each (S, G), or (G,) for one scene
     """
     _check_on_invalid(on_invalid)
+    if isinstance(scenes, Scene):
+        plans = np.asarray(plans, dtype=np.float64)
+        if plans.ndim != 3 or plans.shape[1:] != (N_PLAN, 3):
+            raise ValueError(f"plans must have shape (G, {N_PLAN}, 3) for one scene, got {plans.shape}")
+        prev = None if previous_plans is None else np.asarray(previous_plans, dtype=np.float64)[None]
+        refs = None if references is None else [references]
+        out = score([scenes], plans[None], on_invalid=on_invalid, previous_plans=prev, navsim_compat=navsim_compat,
+                    references=refs)  # fmt: skip
+        return {k: v[0] for k, v in out.items()}
     s = len(scenes)
     plans = np.asarray(plans, dtype=np.float64)
     if plans.ndim != 4 or plans.shape[0] != s or plans.shape[2:] != (N_PLAN, 3):
@@ -134,46 +176,67 @@ def score(
             raise ValueError(f"previous_plans must have the shape of plans {plans.shape}, got {prev.shape}")
         prev = prev.reshape(s * g, N_PLAN, 3)
     flat = score_flat(scenes, plans.reshape(s * g, N_PLAN, 3), np.repeat(np.arange(s), g), on_invalid=on_invalid,
-                      previous_plans=prev)  # fmt: skip
+                      previous_plans=prev, navsim_compat=navsim_compat, references=references)  # fmt: skip
     return {k: v.reshape(s, g) for k, v in flat.items()}
 
 
-def score_human(scenes: Sequence[Scene]) -> dict[str, np.ndarray]:
-    """The human trajectory's scores per scene (41 states scored directly, no tracking), each (S,).
+def score_human(scenes: Sequence[Scene], *, navsim_compat: bool = True) -> dict[str, np.ndarray]:
+    """The human trajectory's scores per scene: its plan (``scene.human_plan``) scored as any plan, each (S,).
 
-    Open-loop keys compare the human plan with itself (0 error); its collision keys are its own overlaps.
+    Open-loop keys compare the human plan with itself (0 error).
     """
-    rows = []
-    for scene in scenes:
-        cache = get_cache(scene)
-        row = dict(cache.human)
-        row["endpoint_l1"] = 0.0
+    scenes = list(scenes)
+    if not scenes:
+        return {k: np.zeros(0) for k in (*METRIC_KEYS, *EXTRA_KEYS)}
+    plans = np.stack([np.asarray(s.human_plan, dtype=np.float64) for s in scenes])
+    out = score_flat(scenes, plans, np.arange(len(scenes)), navsim_compat=navsim_compat)
+    out["endpoint_l1"] = np.zeros(len(scenes))
+    for conv in open_loop.CONVENTIONS:
         for t in open_loop.HORIZONS_S:
-            row[f"l2_{t}s"] = 0.0
-        col = open_loop.collision_rates(cache.human_ol_collide[None], np.ones((1, N_PLAN), dtype=bool), "uniad")
-        for k, v in col.items():
-            row[k] = float(v[0])
-        row["ec_available"], row["invalid"] = 0.0, 0.0
-        rows.append(row)
-    keys = rows[0].keys() if rows else (*METRIC_KEYS, *EXTRA_KEYS)
-    return {k: np.array([r.get(k, np.nan) for r in rows], dtype=np.float64) for k in keys}
+            out[f"l2_{t}s_{conv}"] = np.zeros(len(scenes))
+    for t in open_loop.HORIZONS_S:
+        out[f"l2_{t}s"] = np.zeros(len(scenes))
+    return out
 
 
-def score_states(scenes: Sequence[Scene], states: np.ndarray, scene_index: np.ndarray) -> dict[str, np.ndarray]:
-    """Closed-loop sub-scores of already-simulated states (no tracking), without EC (= 1).
+def human_filter_input(scenes: Sequence[Scene], *, navsim_compat: bool = True) -> dict[str, np.ndarray]:
+    """The human filter's input per scene (docs/scoring.md section 5): the human plan tracked and scored alone with
+    the EPDMS rules (EP = HC = 1), keys ``nc, dac, ddc, tlc, ep, ttc, lk, hc``, each (S,)."""
+    navsim_compat = _check_compat(navsim_compat)
+    rows = [get_cache(s).variant(navsim_compat).human for s in scenes]
+    return {k: np.array([r[k] for r in rows], dtype=np.float64) for k in aggregate.FILTERED_KEYS}
+
+
+def track_plans(scene: Scene, plans: np.ndarray, *, navsim_compat: bool = True) -> np.ndarray:
+    """The tracked states the scorer scores: (G, 41, 9) for (G, 8, 3) ego-frame plans of one scene, in the layout
+    of :mod:`rtw_drive.scoring.tracking` (x, y, heading, speed, acceleration, yaw rate, steering angle, steering
+    rate, yaw acceleration), world frame."""
+    navsim_compat = _check_compat(navsim_compat)
+    plans = np.asarray(plans, dtype=np.float64)
+    if plans.ndim != 3 or plans.shape[1:] != (N_PLAN, 3):
+        raise ValueError(f"plans must have shape (G, {N_PLAN}, 3), got {plans.shape}")
+    return track_scene_plans(get_cache(scene), plans, navsim_compat)
+
+
+def score_states(
+    scenes: Sequence[Scene], states: np.ndarray, scene_index: np.ndarray, *, navsim_compat: bool = True
+) -> dict[str, np.ndarray]:
+    """Closed-loop sub-scores of already-simulated states (no tracking), without EC (unavailable).
 
     :param scenes: the scenes
     :param states: (N, 41, 9) states in the layout of :mod:`rtw_drive.scoring.tracking` (x, y, heading, speed,
-        acceleration, yaw rate, ...), or (N, 41, 4) x, y, heading, speed (acceleration and yaw rate are then
-        taken from finite differences, as for the human trajectory)
+        acceleration, yaw rate, steering, steering rate, yaw acceleration), or (N, 41, 4) x, y, heading, speed
+        (acceleration, yaw rate and yaw acceleration are then taken from finite differences)
     :param scene_index: (N,) scene of each row
-    :return: the closed-loop keys (nc ... epdms, ep_epdms, ttc_epdms, epdms_unfiltered, progress), each (N,)
+    :param navsim_compat: which EP rule and which reference / human scores (see :func:`score`)
+    :return: the closed-loop keys (nc ... epdms and their EPDMS variants, epdms_unfiltered, progress), each (N,)
     """
+    navsim_compat = _check_compat(navsim_compat)
     states = np.asarray(states, dtype=np.float64)
     if states.ndim != 3 or states.shape[1] != N_STATES or states.shape[2] not in (4, N_STATE_FIELDS):
         raise ValueError(f"states must have shape (N, {N_STATES}, 4) or (N, {N_STATES}, {N_STATE_FIELDS}), got {states.shape}")
     if states.shape[2] == 4:
-        states = np.stack([_states_from_human(s) for s in states]) if len(states) else np.zeros((0, N_STATES, N_STATE_FIELDS))
+        states = np.stack([_states_from_xyhv(s) for s in states]) if len(states) else np.zeros((0, N_STATES, N_STATE_FIELDS))
     used, cidx = np.unique(np.asarray(scene_index), return_inverse=True)
     cidx = cidx.astype(np.int64).reshape(-1)
     caches = [get_cache(scenes[i]) for i in used]
@@ -181,48 +244,48 @@ def score_states(scenes: Sequence[Scene], states: np.ndarray, scene_index: np.nd
     if n == 0:
         return {}
     batch = _get_batch(caches)
-    raw = _score_batch(batch, cidx, states)
-    best = batch.take("best_progress", cidx)
-    best_e = batch.take("best_progress_epdms", cidx)
-    lon, lat, head = _comfort_inputs(states)
-    c = comfort.comfort(lon, lat, head)
-    hc = comfort.history_comfort(
-        batch.take("past_lon", cidx),
-        batch.take("past_lat", cidx),
-        batch.take("past_heading", cidx),
-        lon,
-        lat,
-        head,
-    )
-    out = _finish(raw, best, best_e, hc, np.ones(n), c)
-    out["epdms"] = aggregate.filtered_epdms(_epdms_sub(out), _human_table(batch, cidx))
-    return out
+    return _score_states_core(batch, cidx, states, np.ones(n), np.zeros(n), navsim_compat)
 
 
 class Scorer:
     """Holds scoring options; scenes keep their own caches (see :func:`get_cache`).
 
     :param on_invalid: "raise" or "zero" (see :func:`score`)
+    :param navsim_compat: True (default) reproduces NAVSIM, its quirks included; False the corrected rules
     """
 
-    def __init__(self, on_invalid: str = "raise") -> None:
+    def __init__(self, on_invalid: str = "raise", navsim_compat: bool = True) -> None:
         _check_on_invalid(on_invalid)
         self.on_invalid = on_invalid
+        self.navsim_compat = _check_compat(navsim_compat)
 
     def prepare(self, scenes: Sequence[Scene]) -> float:
-        """Build the caches of the scenes now; returns the seconds it took for the ones not built before."""
-        fresh = [s for s in scenes if s.__dict__.get(_CACHE_KEY, (None,))[0] != _fingerprint(s)]
-        return float(sum(get_cache(s).build_seconds for s in fresh))
+        """Build the caches of the scenes now (for this scorer's ``navsim_compat``); returns the seconds it took
+        for the parts not built before."""
+        total = 0.0
+        for s in scenes:
+            entry = s.__dict__.get(_CACHE_KEY)
+            stale = entry is None or entry[1] is None or entry[0] != _fingerprint(s)
+            if stale or self.navsim_compat not in entry[1].variants:
+                cache = get_cache(s)
+                before = 0.0 if stale else cache.build_seconds
+                cache.variant(self.navsim_compat)
+                total += cache.build_seconds - before
+        return float(total)
 
     def score(
-        self, scenes: Sequence[Scene], plans: np.ndarray, previous_plans: np.ndarray | None = None
-    ) -> dict[str, np.ndarray]:
-        return score(scenes, plans, on_invalid=self.on_invalid, previous_plans=previous_plans)
+        self, scenes: Sequence[Scene] | Scene, plans: np.ndarray, previous_plans: np.ndarray | None = None,
+        references: Sequence[np.ndarray | None] | np.ndarray | None = None,
+    ) -> dict[str, np.ndarray]:  # fmt: skip
+        return score(scenes, plans, on_invalid=self.on_invalid, previous_plans=previous_plans,
+                     navsim_compat=self.navsim_compat, references=references)  # fmt: skip
 
     def score_flat(
-        self, scenes: Sequence[Scene], plans: np.ndarray, scene_index: np.ndarray, previous_plans: np.ndarray | None = None
-    ) -> dict[str, np.ndarray]:
-        return score_flat(scenes, plans, scene_index, on_invalid=self.on_invalid, previous_plans=previous_plans)
+        self, scenes: Sequence[Scene], plans: np.ndarray, scene_index: np.ndarray, previous_plans: np.ndarray | None = None,
+        references: Sequence[np.ndarray | None] | None = None,
+    ) -> dict[str, np.ndarray]:  # fmt: skip
+        return score_flat(scenes, plans, scene_index, on_invalid=self.on_invalid, previous_plans=previous_plans,
+                          navsim_compat=self.navsim_compat, references=references)  # fmt: skip
 
     def human(self, scenes: Sequence[Scene]) -> dict[str, np.ndarray]:
-        return score_human(scenes)
+        return score_human(scenes, navsim_compat=self.navsim_compat)

@@ -11,15 +11,16 @@ import numpy as np
 import shapely
 
 from rtw_drive.scenes.scene import N_STATES
-from rtw_drive.scoring.aggregation import _epdms_sub
 from rtw_drive.scoring.geometry import (
     MaskBank,
+    SegmentBank,
     ego_corners,
     wrap_angle,
 )
 from rtw_drive.scoring.tracking import (
     ACCEL,
     N_STATE_FIELDS,
+    YAW_ACCEL,
     YAW_RATE,
 )
 
@@ -33,22 +34,25 @@ ON_INVALID = ("raise", "zero")
 DT = 0.1
 
 
-def _states_from_human(human_states: np.ndarray) -> np.ndarray:
-    hs = np.asarray(human_states, dtype=np.float64)
+def _states_from_xyhv(xyhv: np.ndarray) -> np.ndarray:
+    """(41, 9) states from (41, 4) x, y, heading, speed: acceleration, yaw rate and yaw acceleration by finite
+    differences (for :func:`rtw_drive.scoring.api.score_states`)."""
+    hs = np.asarray(xyhv, dtype=np.float64)
     out = np.zeros((N_STATES, N_STATE_FIELDS))
     out[:, :4] = hs
     out[:, ACCEL] = np.gradient(hs[:, 3], DT)
     out[:, YAW_RATE] = np.gradient(np.unwrap(hs[:, 2]), DT)
+    out[:, YAW_ACCEL] = np.gradient(out[:, YAW_RATE], DT)
     return out
 
 
 def _multi_lane(cache: SceneCache, states: np.ndarray) -> np.ndarray:
     """For (K, >=3) rear-axle states: True where the ego is in several lanes at once (NAVSIM's rule: more than
-    one lane polygon holds a footprint corner, and no lane polygon holds all four)."""
+    one lane or lane-connector polygon strictly contains a footprint corner, and no polygon contains all four)."""
     if not len(states):
         return np.zeros(0, dtype=bool)
     corners = shapely.points(ego_corners(states).reshape(-1, 2))
-    point, lane = cache.lane_tree.query(corners, predicate="intersects")
+    point, lane = cache.lane_tree.query(corners, predicate="within")
     counts = np.zeros((len(states), len(cache.lane_tree.geometries)), dtype=np.int64)
     np.add.at(counts, (point // 4, lane), 1)
     return ((counts > 0).sum(axis=1) > 1) & ~(counts == 4).any(axis=1)
@@ -59,7 +63,8 @@ class _Batch:
 
     def __init__(self, caches: list[SceneCache]) -> None:
         self.caches = caches
-        self._stacked: dict[str, np.ndarray] = {}
+        self._stacked: dict = {}
+        self._near_route: SegmentBank | None = None
         self.masks = MaskBank([c.masks for c in caches])
         self.routes = np.array([c.route for c in caches], dtype=object)
         self.start_progress = np.array([c.start_progress for c in caches])
@@ -77,6 +82,9 @@ class _Batch:
         self.valid = cat("agent_valid", np.zeros((0, N_STATES), dtype=bool))
         self.hl, self.hw = cat("agent_hl", np.zeros(0)), cat("agent_hw", np.zeros(0))
         self.radius, self.static = cat("agent_radius", np.zeros(0)), cat("agent_static", np.zeros(0, dtype=bool))
+        # speed when first present (NC's stopped test); touching the ego footprint at t = 0 (left out of EPDMS)
+        self.first_speed = cat("agent_first_speed", np.zeros(0))
+        self.contact_t0 = cat("agent_contact_t0", np.zeros(0, dtype=bool))
         # float32 centres relative to each scene's ego pose, for the broad-phase distance tests only
         rel = cat("agent_rel32", np.zeros((0, N_STATES, 2), dtype=np.float32))
         self.ax, self.ay = np.ascontiguousarray(rel[..., 0]), np.ascontiguousarray(rel[..., 1])
@@ -95,15 +103,30 @@ class _Batch:
         """A per-scene cache attribute (stacked once per batch) for each plan."""
         arr = self._stacked.get(name)
         if arr is None:
-            if name == "init":
-                arr = np.array([[c.speed, c.accel, c.yaw_rate, c.steering] for c in self.caches])
-            elif name.startswith("human:"):
-                key = name.split(":", 1)[1]
-                arr = np.array([_epdms_sub(c.human)[key] for c in self.caches], dtype=np.float64)
-            else:
-                arr = np.stack([np.asarray(getattr(c, name)) for c in self.caches])
+            arr = np.stack([np.asarray(getattr(c, name)) for c in self.caches])
             self._stacked[name] = arr
         return arr[cidx]
+
+    def take_variant(self, name: str, cidx: np.ndarray, navsim_compat: bool) -> np.ndarray:
+        """An attribute of the scenes' :class:`~rtw_drive.scoring.cache.ScoringVariant` for each plan; ``human:<key>``
+        gives the human trajectory's sub-score ``key`` (the human filter's input)."""
+        key = (name, bool(navsim_compat))
+        arr = self._stacked.get(key)
+        if arr is None:
+            variants = [c.variant(navsim_compat) for c in self.caches]
+            if name.startswith("human:"):
+                arr = np.array([v.human[name.split(":", 1)[1]] for v in variants], dtype=np.float64)
+            else:
+                arr = np.stack([np.asarray(getattr(v, name), dtype=np.float64) for v in variants])
+            self._stacked[key] = arr
+        return arr[cidx]
+
+    @property
+    def near_route(self) -> SegmentBank:
+        """Whether points are within 0.5 m of their scene's route centreline, all scenes at once (built on first use)."""
+        if self._near_route is None:
+            self._near_route = SegmentBank([c.near_route for c in self.caches])
+        return self._near_route
 
     def multi_lane(self, cidx: np.ndarray, states: np.ndarray) -> np.ndarray:
         out = np.zeros(len(cidx), dtype=bool)

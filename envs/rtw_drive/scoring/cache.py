@@ -1,18 +1,23 @@
 """Per-scene caches: everything about a scene that the scorer needs and no plan changes (map masks, lane
-polygons, route, agent arrays, the scores of the reference proposals and of the human trajectory), built
-once and kept on the scene object (:func:`get_cache`).
+polygons, route, agent arrays, the past states HC reads), built once and kept on the scene object
+(:func:`get_cache`), and, per value of ``navsim_compat``, what depends on it (:class:`ScoringVariant`: the
+initial states, the reference trajectory's multiplied progress for EP, the human trajectory's scores for the
+human filter), built on first use.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import hashlib
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
 import shapely
 
-from rtw_drive.scenes.scene import LIGHT_RED, N_PLAN, N_STATES, Scene
-from rtw_drive.scoring.aggregation import _comfort_inputs, _epdms_sub, _finish
-from rtw_drive.scoring.batch import _Batch, _states_from_human
+from rtw_drive.scenes.scene import LIGHT_RED, N_PLAN, N_STATES, Agent, Scene, TrafficLight
+from rtw_drive.scoring.aggregation import epdms_multiplier, pdms_multiplier
+from rtw_drive.scoring.batch import _Batch, _to_world
 from rtw_drive.scoring.geometry import (
     EGO_HALF_LENGTH,
     EGO_HALF_WIDTH,
@@ -23,21 +28,26 @@ from rtw_drive.scoring.geometry import (
     ego_box_centers,
     lane_polygon,
     obb_intersect,
-    wrap_angle,
+    polygons_mask,
 )
-from rtw_drive.scoring.metrics import (
-    aggregate,
-    comfort,
-    lane_keeping,
-)
-from rtw_drive.scoring.passes import _open_loop_collisions, _score_group
-from rtw_drive.scoring.proposals import reference_proposals
-from rtw_drive.scoring.tracking import (
-    initial_steering,
-    track_reference,
-)
+from rtw_drive.scoring.metrics import comfort, lane_keeping
+from rtw_drive.scoring.passes import _open_loop_collisions, score_tracked
+from rtw_drive.scoring.pdm_closed import PDMClosedReference, SelectionMap, check_references, pdm_closed_reference
+from rtw_drive.scoring.tracking import ACCEL, HEADING, initial_steering, track, track_reference
 
 _CACHE_KEY = "_rtw_cache"
+
+
+@dataclass
+class ScoringVariant:
+    """What a scene's scores depend on besides the plan, for one value of ``navsim_compat``."""
+
+    init: np.ndarray  # (4,) speed, acceleration, yaw rate, steering angle the plans are tracked from
+    prev_init: np.ndarray  # (7,) pose (3), speed, acceleration, yaw rate, steering at t = -0.5 s (EC)
+    ref_pdms: float  # the reference trajectory's m_ref * progress_ref, PDMS rules (EP's denominator)
+    ref_epdms: float  # the same, EPDMS rules
+    human: dict[str, float]  # the human trajectory tracked and scored alone: the human filter's input
+    reference: PDMClosedReference | None = None  # the scene's PDM-Closed reference (choice per version, proposals)
 
 
 @dataclass
@@ -48,9 +58,8 @@ class SceneCache:
     speed: float
     accel: float
     yaw_rate: float
-    steering: float
-    masks: MultiMask  # drivable union, intersection, same-direction lanes, near a centreline (in that order)
-    near_centerline: SegmentIndex
+    masks: MultiMask  # drivable, intersection, on-route lanes, near the route centreline (passes._DRIVABLE, ...)
+    near_route: SegmentIndex
     lane_tree: shapely.STRtree
     route: shapely.LineString
     start_progress: float
@@ -62,19 +71,32 @@ class SceneCache:
     agent_hl: np.ndarray  # (A,)
     agent_hw: np.ndarray
     agent_static: np.ndarray
+    agent_first_speed: np.ndarray  # speed at the first step present (NC's "stopped" test)
+    agent_contact_t0: np.ndarray  # box touches the ego footprint at t = 0 (left out of EPDMS's NC and TTC)
     agent_radius: np.ndarray
     agent_bounds: np.ndarray  # (A, 4) swept bounds of the centres
     agent_rel32: np.ndarray  # (A, 41, 2) float32 centres relative to the ego pose, for culling
     human_plan: np.ndarray  # (8, 3) ego frame
     human_ol_collide: np.ndarray  # (8,) human waypoint collisions
-    past_lon: np.ndarray
-    past_lat: np.ndarray
-    past_heading: np.ndarray
-    prev_state: np.ndarray  # (6,) pose, speed, accel, yaw rate at t = -0.5 s
-    best_progress: float = 0.0
-    best_progress_epdms: float = 0.0
-    human: dict = field(default_factory=dict)
+    past_lon: np.ndarray  # (14,) HC's past longitudinal accelerations (t = -1.5 ... -0.2 s)
+    past_heading: np.ndarray  # (14,) and headings
+    past_kinematics: np.ndarray  # (16, 4) speed, acceleration, yaw rate at the past poses, and nothing else
+    scene: Scene | None = field(default=None, repr=False)
+    variants: dict = field(default_factory=dict, repr=False)
+    given_references: dict = field(default_factory=dict, repr=False)  # see given_reference
     build_seconds: float = 0.0
+
+    def variant(self, navsim_compat: bool = True) -> ScoringVariant:
+        """The :class:`ScoringVariant` for ``navsim_compat`` (built on first use: tracks and scores the reference
+        trajectory and the human trajectory)."""
+        key = bool(navsim_compat)
+        v = self.variants.get(key)
+        if v is None:
+            t0 = time.perf_counter()
+            v = _build_variant(self, key)
+            self.variants[key] = v
+            self.build_seconds += time.perf_counter() - t0
+        return v
 
     def __reduce__(self):
         # not pickled (prepared geometries and closures): a pickled scene rebuilds its cache on first use
@@ -92,57 +114,14 @@ def _region_bounds(scene: Scene) -> tuple[float, float, float, float]:
     return (x - radius, y - radius, x + radius, y + radius)
 
 
-def _same_direction_region(scene: Scene, route: shapely.LineString) -> shapely.Geometry:
-    """Union of the lane-polygon pieces whose centreline runs in the route's direction (see metrics.direction)."""
-    pieces = []
-    for lane in scene.lanes:
-        c = np.asarray(lane.centerline, dtype=np.float64)
-        if lane.left_boundary is not None and lane.right_boundary is not None:
-            poly = lane_polygon(lane)
-            seg_ok = _segment_same_direction(c, route)
-            if seg_ok.all():
-                pieces.append(poly)
-            elif seg_ok.any():
-                quads = _segment_quads(c, np.asarray(lane.width), seg_ok)
-                pieces.append(shapely.intersection(poly, shapely.union_all(quads).buffer(1.0)))
-            continue
-        seg_ok = _segment_same_direction(c, route)
-        if seg_ok.any():
-            pieces.extend(_segment_quads(c, np.asarray(lane.width), seg_ok))
-    if not pieces:
-        return shapely.Polygon()
-    region = shapely.union_all(pieces)
-    return region if region.is_valid else shapely.make_valid(region)
+def on_route_lane_ids(scene: Scene) -> set[int]:
+    """The on-route lanes and connectors that DDC and TLC read: ``scene.route_lane_ids`` (the lanes NAVSIM was handed
+    as its on-route lanes in the conformance fixtures)."""
+    return set(scene.route_lane_ids)
 
 
-def _segment_same_direction(c: np.ndarray, route: shapely.LineString) -> np.ndarray:
-    d = np.diff(c, axis=0)
-    heading = np.arctan2(d[:, 1], d[:, 0])
-    mid = (c[:-1] + c[1:]) / 2.0
-    s = shapely.line_locate_point(route, shapely.points(mid))
-    a = shapely.line_interpolate_point(route, np.maximum(s - 0.25, 0.0))
-    b = shapely.line_interpolate_point(route, s + 0.25)
-    ra, rb = shapely.get_coordinates(a), shapely.get_coordinates(b)
-    route_heading = np.arctan2(rb[:, 1] - ra[:, 1], rb[:, 0] - ra[:, 0])
-    return np.abs(wrap_angle(heading - route_heading)) < np.pi / 2
-
-
-def _segment_quads(c: np.ndarray, width: np.ndarray, keep: np.ndarray) -> list:
-    from rtw_drive.scoring.geometry import _offset_polyline
-
-    left = _offset_polyline(c, width / 2.0)
-    right = _offset_polyline(c, -width / 2.0)
-    j = np.flatnonzero(keep)
-    rings = np.stack([left[j], left[j + 1], right[j + 1], right[j]], axis=1)  # (K, 4, 2)
-    quads = shapely.polygons(rings)
-    bad = ~shapely.is_valid(quads)
-    if bad.any():
-        quads[bad] = shapely.make_valid(quads[bad])
-    return list(quads)
-
-
-def _agent_arrays(scene: Scene) -> dict[str, np.ndarray]:
-    n = len(scene.agents)
+def _agent_arrays(agents: list[Agent], pose: np.ndarray) -> dict[str, np.ndarray]:
+    n = len(agents)
     if n == 0:
         return {
             "agent_xyhv": np.zeros((0, N_STATES, 4)),
@@ -150,15 +129,23 @@ def _agent_arrays(scene: Scene) -> dict[str, np.ndarray]:
             "agent_hl": np.zeros(0),
             "agent_hw": np.zeros(0),
             "agent_static": np.zeros(0, dtype=bool),
+            "agent_first_speed": np.zeros(0),
+            "agent_contact_t0": np.zeros(0, dtype=bool),
             "agent_radius": np.zeros(0),
             "agent_bounds": np.zeros((0, 4)),
             "agent_rel32": np.zeros((0, N_STATES, 2), dtype=np.float32),
         }
-    xyhv = np.stack([np.asarray(a.states, dtype=np.float64) for a in scene.agents])
-    valid = np.stack([np.asarray(a.valid, dtype=bool) for a in scene.agents])
-    hl = np.array([a.length / 2.0 for a in scene.agents])
-    hw = np.array([a.width / 2.0 for a in scene.agents])
-    radius = np.hypot(hl, hw)
+    xyhv = np.stack([np.asarray(a.states, dtype=np.float64) for a in agents])
+    valid = np.stack([np.asarray(a.valid, dtype=bool) for a in agents])
+    hl = np.array([a.length / 2.0 for a in agents])
+    hw = np.array([a.width / 2.0 for a in agents])
+    static = np.array([a.kind == "static" for a in agents], dtype=bool)
+    first = np.argmax(valid, axis=1)  # first step present (0 for an agent never present: it takes no part)
+    c = ego_box_centers(pose[None])[0]
+    a0 = xyhv[:, 0]
+    contact_t0 = valid[:, 0] & obb_intersect(
+        c[0], c[1], pose[2], EGO_HALF_LENGTH, EGO_HALF_WIDTH, a0[:, 0], a0[:, 1], a0[:, 2], hl, hw
+    )
     xs = np.where(valid, xyhv[..., 0], np.nan)
     ys = np.where(valid, xyhv[..., 1], np.nan)
     with np.errstate(all="ignore"):
@@ -169,18 +156,20 @@ def _agent_arrays(scene: Scene) -> dict[str, np.ndarray]:
         "agent_valid": valid,
         "agent_hl": hl,
         "agent_hw": hw,
-        "agent_static": np.array([a.kind == "static" for a in scene.agents], dtype=bool),
-        "agent_radius": radius,
+        "agent_static": static,
+        "agent_first_speed": xyhv[np.arange(n), first, 3],
+        "agent_contact_t0": contact_t0,
+        "agent_radius": np.hypot(hl, hw),
         "agent_bounds": bounds,
-        "agent_rel32": np.zeros((n, N_STATES, 2), dtype=np.float32),
+        "agent_rel32": (xyhv[..., :2] - pose[:2]).astype(np.float32),
     }
 
 
-def _red_connectors(scene: Scene) -> tuple[list, np.ndarray, np.ndarray]:
+def _red_connectors(scene: Scene, lights: list[TrafficLight]) -> tuple[list, np.ndarray, np.ndarray]:
     lanes = scene.lane_by_id
-    route = set(scene.route_lane_ids)
+    route = on_route_lane_ids(scene)
     polys, bounds, steps = [], [], []
-    for light in scene.traffic_lights:
+    for light in lights:
         lane = lanes.get(light.lane_id)
         red = np.asarray(light.states) == LIGHT_RED
         if lane is None or not lane.is_connector or light.lane_id not in route or not red.any():
@@ -195,57 +184,42 @@ def _red_connectors(scene: Scene) -> tuple[list, np.ndarray, np.ndarray]:
     return polys, np.stack(bounds), np.stack(steps)
 
 
-def _past_signals(scene: Scene) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    past = np.asarray(scene.ego.past_poses, dtype=np.float64)
-    speed, accel, yaw_rate = comfort.past_kinematics(past, float(scene.ego.speed), float(scene.ego.acceleration))
-    lat = speed * yaw_rate
-    k = len(past) - 1 - 5  # index of t = -0.5 s
-    prev = np.array([*past[k], speed[k], accel[k], yaw_rate[k]])
-    return accel, lat, past[:-1, 2], prev
-
-
 def build_cache(scene: Scene) -> SceneCache:
     """Build (without storing) the per-scene cache; :func:`get_cache` stores it on the scene."""
-    import time
-
     t0 = time.perf_counter()
     bounds = _region_bounds(scene)
-    drivable_geom = shapely.union_all([area_polygon(a) for a in scene.drivable_areas])
+    areas = [area_polygon(a) for a in scene.drivable_areas]
+    inter_areas = [p for p, a in zip(areas, scene.drivable_areas, strict=True) if a.kind == "intersection"]
     lane_polys = [lane_polygon(lane) for lane in scene.lanes]
-    connectors = [p for p, lane in zip(lane_polys, scene.lanes, strict=True) if lane.is_connector]
-    inter_areas = [area_polygon(a) for a in scene.drivable_areas if a.kind == "intersection"]
-    inter_geom = shapely.union_all(inter_areas + connectors) if (inter_areas or connectors) else shapely.Polygon()
+    route_ids = on_route_lane_ids(scene)
+    on_route = [p for p, lane in zip(lane_polys, scene.lanes, strict=True) if lane.id in route_ids]
     route = shapely.LineString(np.asarray(scene.route_centerline, dtype=np.float64))
     shapely.prepare(route)
-    near_index = SegmentIndex(
-        [np.asarray(lane.centerline, dtype=np.float64) for lane in scene.lanes],
-        bounds,
-        radius=lane_keeping.MAX_DISTANCE,
-        cell=2.0,
-    )
-    # the raster of "within 0.5 m of a centreline": the buffer's boundary (within 3 mm of the true one) marks
-    # the mixed cells, whose points take the exact segment test
-    near_buffer = near_index.geometry.buffer(lane_keeping.MAX_DISTANCE, quad_segs=16)
-    red_polys, red_bounds, red_steps = _red_connectors(scene)
-    past_lon, past_lat, past_heading, prev = _past_signals(scene)
-    speed, yaw_rate = float(scene.ego.speed), float(scene.ego.yaw_rate)
+    near_route = SegmentIndex([np.asarray(scene.route_centerline, dtype=np.float64)], bounds,
+                              radius=lane_keeping.MAX_DISTANCE, cell=2.0)  # fmt: skip
+    # the raster of "within 0.5 m of the route centreline": the buffer's boundary (within 3 mm of the true one)
+    # marks the mixed cells, whose points take the exact segment test
+    near_buffer = near_route.geometry.buffer(lane_keeping.MAX_DISTANCE, quad_segs=16)
+    red_polys, red_bounds, red_steps = _red_connectors(scene, scene.traffic_lights)
+    past = np.asarray(scene.ego.past_poses, dtype=np.float64)
+    speed, accel = float(scene.ego.speed), float(scene.ego.acceleration)
+    past_lon, past_heading = comfort.history_signals(past, speed, accel)
     pose = np.asarray(scene.ego.pose, dtype=np.float64)
     start_center = ego_box_centers(pose[None])[0]
     cache = SceneCache(
         pose=pose,
         speed=speed,
-        accel=float(scene.ego.acceleration),
-        yaw_rate=yaw_rate,
-        steering=float(initial_steering(np.array(speed), np.array(yaw_rate))),
+        accel=accel,
+        yaw_rate=float(scene.ego.yaw_rate),
         masks=MultiMask(
             [
-                GridMask(drivable_geom, bounds),
-                GridMask(inter_geom, bounds),
-                GridMask(_same_direction_region(scene, route), bounds),
-                GridMask(near_buffer, bounds, exact=near_index.exact),
+                polygons_mask(areas, bounds),
+                polygons_mask(inter_areas, bounds),
+                polygons_mask(on_route, bounds),
+                GridMask(near_buffer, bounds, exact=near_route.exact),
             ]
         ),
-        near_centerline=near_index,
+        near_route=near_route,
         lane_tree=shapely.STRtree(lane_polys),
         route=route,
         start_progress=float(shapely.line_locate_point(route, shapely.Point(*start_center))),
@@ -255,34 +229,142 @@ def build_cache(scene: Scene) -> SceneCache:
         human_plan=np.asarray(scene.human_plan, dtype=np.float64),
         human_ol_collide=np.zeros(N_PLAN, dtype=bool),
         past_lon=past_lon,
-        past_lat=past_lat,
         past_heading=past_heading,
-        prev_state=prev,
-        **_agent_arrays(scene),
+        past_kinematics=np.stack(comfort.past_kinematics(past, speed, accel), axis=-1),
+        scene=scene,
+        **_agent_arrays(scene.agents, pose),
     )
-    cache.agent_rel32 = (cache.agent_xyhv[..., :2] - pose[:2]).astype(np.float32)
-    _ignore_initial_contacts(cache)
     cache.human_ol_collide = _open_loop_collisions(_Batch([cache]), np.zeros(1, dtype=np.int64), cache.human_plan[None],
                                                    cache.pose[None])[0]  # fmt: skip
-    _score_references(scene, cache)
-    _score_human_into(scene, cache)
     cache.build_seconds = time.perf_counter() - t0
     return cache
 
 
-def _ignore_initial_contacts(cache: SceneCache) -> None:
-    """Agents in contact with the ego at t = 0 are ignored (made invalid for the scorer)."""
-    if not len(cache.agent_hl):
-        return
-    c = ego_box_centers(cache.pose[None])[0]
-    a = cache.agent_xyhv[:, 0]
-    hit = obb_intersect(
-        c[0], c[1], cache.pose[2], EGO_HALF_LENGTH, EGO_HALF_WIDTH, a[:, 0], a[:, 1], a[:, 2], cache.agent_hl, cache.agent_hw
+def cache_with_agents(scene: Scene, agents: list[Agent], traffic_lights: list[TrafficLight] | None = None) -> SceneCache:
+    """A copy of the scene's cache with other agents (and, if given, other traffic lights), sharing its map
+    (for scoring against a forecast of the scene, as PDM-Closed's selection does); never stored on the scene."""
+    base = get_cache(scene)
+    changes: dict = dict(_agent_arrays(list(agents), base.pose), variants={}, given_references={}, build_seconds=0.0)
+    if traffic_lights is not None:
+        changes.update(zip(("red_polys", "red_bounds", "red_steps"), _red_connectors(scene, list(traffic_lights)),
+                           strict=True))  # fmt: skip
+    return dataclasses.replace(base, **changes)
+
+
+def initial_state(cache: SceneCache, navsim_compat: bool = True) -> np.ndarray:
+    """(4,) speed, acceleration, yaw rate and steering angle at t = 0 that plans are tracked from: NAVSIM's logs
+    carry neither yaw rate nor steering, so both start at 0 (quirk 3); corrected, the scene's yaw rate and the
+    steering angle that gives it (:func:`~rtw_drive.scoring.tracking.initial_steering`)."""
+    if navsim_compat:
+        return np.array([cache.speed, cache.accel, 0.0, 0.0])
+    steer = float(initial_steering(np.array(cache.speed), np.array(cache.yaw_rate)))
+    return np.array([cache.speed, cache.accel, cache.yaw_rate, steer])
+
+
+def _previous_state(cache: SceneCache, navsim_compat: bool) -> np.ndarray:
+    """(7,) the ego state 0.5 s earlier (the previous plan's start, for EC): pose, speed, acceleration, yaw rate,
+    steering (yaw rate and steering 0 as NAVSIM's logs, unless corrected)."""
+    past = np.asarray(cache.scene.ego.past_poses, dtype=np.float64)
+    k = len(past) - 1 - 5  # t = -0.5 s
+    speed, accel, yaw_rate = cache.past_kinematics[k]
+    if navsim_compat:
+        yaw_rate, steer = 0.0, 0.0
+    else:
+        steer = float(initial_steering(np.array(speed), np.array(yaw_rate)))
+    return np.array([*past[k], speed, accel, yaw_rate, steer])
+
+
+def track_scene_plans(cache: SceneCache, plans: np.ndarray, navsim_compat: bool = True) -> np.ndarray:
+    """(G, 41, 9) tracked states of (G, 8, 3) ego-frame plans of one scene, from its initial state."""
+    plans = np.asarray(plans, dtype=np.float64)
+    init = initial_state(cache, navsim_compat)
+    n = len(plans)
+    world = _to_world(cache.pose[None, None, :], plans)
+    return track(world, cache.pose, *(np.full(n, v) for v in init), navsim_compat=navsim_compat)
+
+
+def _build_variant(cache: SceneCache, navsim_compat: bool) -> ScoringVariant:
+    init = initial_state(cache, navsim_compat)
+    reference, ref_pdms, ref_epdms = _score_references(cache, init, navsim_compat)
+    return ScoringVariant(
+        init=init,
+        prev_init=_previous_state(cache, navsim_compat),
+        ref_pdms=ref_pdms,
+        ref_epdms=ref_epdms,
+        human=_score_human(cache, navsim_compat),
+        reference=reference,
     )
-    hit &= cache.agent_valid[:, 0]
-    if hit.any():
-        cache.agent_valid = cache.agent_valid.copy()
-        cache.agent_valid[hit] = False
+
+
+def _tracker(cache: SceneCache, init: np.ndarray, navsim_compat: bool):
+    """The scorer's tracker for (K, 41, 3) world-frame reference poses of this scene, from ``init``."""
+
+    def track_poses(poses: np.ndarray) -> np.ndarray:
+        k = len(poses)
+        return track_reference(poses, *(np.full(k, v) for v in init), start_pose=cache.pose, navsim_compat=navsim_compat)
+
+    return track_poses
+
+
+def _reference_scores(
+    cache: SceneCache, init: np.ndarray, navsim_compat: bool, proposals: np.ndarray | None = None
+) -> tuple[PDMClosedReference, float, float]:
+    """The PDM-Closed reference (:mod:`rtw_drive.scoring.pdm_closed`; among ``proposals`` if given) and EP's
+    m_ref * progress_ref of its PDMS and EPDMS picks, tracked from ``init`` as the plans are and scored on the
+    scene's real future."""
+    ref = pdm_closed_reference(
+        cache.scene,
+        _tracker(cache, init, navsim_compat),
+        lambda states: comfort.comfort(states[..., ACCEL], None, states[..., HEADING]),
+        proposals=proposals,
+        pdms_ep_rule="pdms" if navsim_compat else "epdms",
+        selection_map=SelectionMap.from_scene(cache.scene, cache.lane_tree.geometries),
+    )
+    raw = score_tracked(cache, ref.states[[ref.choice["pdms"], ref.choice["epdms"]]], history=False)
+    mp, me = pdms_multiplier(raw) * raw["progress"], epdms_multiplier(raw) * raw["progress"]
+    return ref, float(mp[0]), float(me[1])
+
+
+def _score_references(cache: SceneCache, init: np.ndarray, navsim_compat: bool) -> tuple[PDMClosedReference, float, float]:
+    """The scene's own PDM-Closed reference and its m_ref * progress_ref (PDMS, EPDMS rules)."""
+    return _reference_scores(cache, init, navsim_compat)
+
+
+#: Given candidate sets kept per scene cache (see :func:`given_reference`).
+_GIVEN_KEEP = 8
+
+
+def given_reference(
+    cache: SceneCache, references: np.ndarray, navsim_compat: bool
+) -> tuple[PDMClosedReference, float, float]:
+    """:func:`_score_references` with PDM-Closed's selection run on given (K, 41, 3) world-frame candidates (K = 1:
+    that trajectory is the reference); kept on the cache per candidate set."""
+    arr = check_references(references)
+    key = (hashlib.sha1(arr.tobytes()).hexdigest(), arr.shape, bool(navsim_compat))
+    hit = cache.given_references.pop(key, None)
+    if hit is None:
+        hit = _reference_scores(cache, initial_state(cache, navsim_compat), navsim_compat, proposals=arr)
+    cache.given_references[key] = hit  # most recently used last; the oldest go beyond _GIVEN_KEEP
+    while len(cache.given_references) > _GIVEN_KEEP:
+        cache.given_references.pop(next(iter(cache.given_references)))
+    return hit
+
+
+def _score_human(cache: SceneCache, navsim_compat: bool) -> dict[str, float]:
+    """The human trajectory as a plan, tracked and scored alone (no history: HC = 1; no reference: EP = 1), with
+    the EPDMS rules: the human filter's input."""
+    states = track_scene_plans(cache, cache.human_plan[None], navsim_compat)
+    raw = score_tracked(cache, states, history=False)
+    return {
+        "nc": float(raw["nc_epdms"][0]),
+        "dac": float(raw["dac"][0]),
+        "ddc": float(raw["ddc"][0]),
+        "tlc": float(raw["tlc"][0]),
+        "ep": 1.0,
+        "ttc": float(raw["ttc_epdms"][0]),
+        "lk": float(raw["lk"][0]),
+        "hc": 1.0,
+    }
 
 
 def _fingerprint(scene: Scene) -> tuple:
@@ -315,26 +397,43 @@ def clear_cache(scene: Scene) -> None:
     scene.__dict__.pop(_CACHE_KEY, None)
 
 
-def _score_references(scene: Scene, cache: SceneCache) -> None:
-    ref = reference_proposals(scene)
-    n = len(ref)
-    states = track_reference(
-        ref, np.full(n, cache.speed), np.full(n, cache.accel), np.full(n, cache.yaw_rate), np.full(n, cache.steering),
-        start_pose=cache.pose,
-    )  # fmt: skip
-    raw = _score_group(cache, states, light=True)
-    safe = (raw["nc"] > 0) & (raw["dac"] > 0)
-    safe_e = safe & (raw["ddc"] > 0) & (raw["tlc"] > 0)
-    cache.best_progress = float(np.max(np.where(safe, raw["progress"], 0.0), initial=0.0))
-    cache.best_progress_epdms = float(np.max(np.where(safe_e, raw["progress"], 0.0), initial=0.0))
+def reference_progress(
+    caches: list[SceneCache], scene_ids: np.ndarray, references, n_scenes: int, navsim_compat: bool = True
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """EP's m_ref * progress_ref (PDMS, EPDMS) per cache with given references, or None when none are given.
+
+    :param caches: the caches of the scenes in use
+    :param scene_ids: the index of each cache's scene in the caller's scene list
+    :param references: None, or one entry per scene of the caller's list: None (the scene's own PDM-Closed
+        reference) or (K, 41, 3) world-frame candidate references (see :func:`given_reference`)
+    :param n_scenes: length of the caller's scene list
+    """
+    if references is None:
+        return None
+    if isinstance(references, np.ndarray) or len(references) != n_scenes:
+        raise ValueError(f"references must be a sequence of {n_scenes} entries (one per scene: None or a (K, 41, 3) "
+                         f"array), got {type(references).__name__} of length {len(references)}")  # fmt: skip
+    ref_p, ref_e = np.zeros(len(caches)), np.zeros(len(caches))
+    for j, (cache, i) in enumerate(zip(caches, scene_ids, strict=True)):
+        given = references[int(i)]
+        if given is None:
+            v = cache.variant(navsim_compat)
+            ref_p[j], ref_e[j] = v.ref_pdms, v.ref_epdms
+        else:
+            _, ref_p[j], ref_e[j] = given_reference(cache, given, navsim_compat)
+    return ref_p, ref_e
 
 
-def _score_human_into(scene: Scene, cache: SceneCache) -> None:
-    states = _states_from_human(scene.human_states)[None]
-    raw = _score_group(cache, states)
-    lon, lat, head = _comfort_inputs(states)
-    c = comfort.comfort(lon, lat, head)
-    hc = comfort.history_comfort(cache.past_lon[None], cache.past_lat[None], cache.past_heading[None], lon, lat, head)
-    out = _finish(raw, np.array([cache.best_progress]), np.array([cache.best_progress_epdms]), hc, np.ones(1), c)
-    out["epdms"] = aggregate.epdms(**_epdms_sub(out))  # the human is not filtered against itself
-    cache.human = {k: float(v[0]) for k, v in out.items()}
+def reference_trajectory(
+    scene: Scene, references: np.ndarray | None = None, *, navsim_compat: bool = True
+) -> PDMClosedReference:
+    """The reference trajectory EP scores ``scene``'s plans against (docs/scoring.md section 4): PDM-Closed's,
+    or the one its selection picks among given ``references`` ((K, 41, 3) world-frame rear-axle poses at 10 Hz).
+
+    :return: the candidates, their tracked states and selection scores, and the choice per version
+        (``choice["pdms"]``: NAVSIM v1.1's, the reference of PDMS; ``choice["epdms"]``: v2's, of EPDMS)
+    """
+    cache = get_cache(scene)
+    if references is None:
+        return cache.variant(bool(navsim_compat)).reference
+    return given_reference(cache, references, bool(navsim_compat))[0]

@@ -1,4 +1,4 @@
-"""Vectorised geometry helpers for the batched scorer (SCORING.md sections 1 and 3).
+"""Vectorised geometry helpers for the batched scorer (docs/scoring.md sections 1 and 3).
 
 Everything here works on numpy arrays of any leading shape, so that one call handles all plans of all
 scenes at once:
@@ -148,8 +148,16 @@ def obb_intersect(
 
 
 def relative_angle(ego_x: np.ndarray, ego_y: np.ndarray, ego_h: np.ndarray, px: np.ndarray, py: np.ndarray) -> np.ndarray:
-    """|angle| between the ego heading and the direction from the ego point to (px, py), in [0, pi]."""
-    return np.abs(wrap_angle(np.arctan2(py - ego_y, px - ego_x) - ego_h))
+    """Angle between the ego heading and the direction from the ego point to (px, py), in [0, pi].
+
+    Computed as nuPlan's ``get_agent_relative_angle`` does, arccos of the dot product of the unit heading and
+    the unit direction, so that the rare rounding past +-1 gives NaN there too (NaN compares as neither ahead
+    nor behind), as does a point at the ego point itself.
+    """
+    dx, dy = px - ego_x, py - ego_y
+    with np.errstate(invalid="ignore", divide="ignore"):
+        norm = np.sqrt(dx * dx + dy * dy)
+        return np.arccos(np.cos(ego_h) * (dx / norm) + np.sin(ego_h) * (dy / norm))
 
 
 # ---------------------------------------------------------------------------------------------- map polygons
@@ -292,6 +300,26 @@ class GridMask:
         if slow.any():
             out[slow] = self._exact(x[slow], y[slow])
         return out
+
+
+def polygons_mask(polygons: list[shapely.Geometry], bounds: tuple[float, float, float, float], cell: float = 1.0) -> GridMask:
+    """A :class:`GridMask` for "strictly inside at least one of these polygons", each polygon tested on its own
+    (NAVSIM's per-polygon ``contains``): a point on a polygon's boundary is outside it, also where two polygons
+    share that boundary (the union would hold such a point). Every polygon's boundary marks mixed cells."""
+    polys = [p for p in polygons if not p.is_empty]
+    for p in polys:
+        shapely.prepare(p)
+    rings = [shapely.get_coordinates(r) for p in polys for part in shapely.get_parts(p) for r in shapely.get_rings(part)]
+    boundary = shapely.MultiLineString([r for r in rings if len(r) >= 2]) if rings else shapely.MultiLineString()
+
+    def exact(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        out = np.zeros(np.shape(x), dtype=bool)
+        for p in polys:
+            out |= shapely.contains_xy(p, x, y)
+        return out
+
+    region = shapely.union_all(polys) if polys else shapely.Polygon()
+    return GridMask(region, bounds, cell=cell, exact=exact, boundary=boundary)
 
 
 class SegmentIndex:
@@ -448,7 +476,7 @@ class SegmentBank:
 
 
 class MultiMask:
-    """Several :class:`GridMask` on the same raster, stored as one int8 code per cell (base-3 digits)."""
+    """Several :class:`GridMask` on the same raster, stored as one uint8 code per cell (base-3 digits)."""
 
     def __init__(self, masks: list[GridMask]) -> None:
         first = masks[0]
@@ -456,12 +484,12 @@ class MultiMask:
             if (m.x0, m.y0, m.cell, m.nx, m.ny) != (first.x0, first.y0, first.cell, first.nx, first.ny):
                 raise ValueError("MultiMask: all masks must share one raster")
         if len(masks) > 5:
-            raise ValueError("MultiMask: at most 5 masks fit in an int8 code")
+            raise ValueError("MultiMask: at most 5 masks fit in a uint8 code")
         # only the exact predicates are kept, so that the per-mask rasters are freed once combined
         self.exact = [m._exact for m in masks]
         self.regions = [m.region for m in masks]
         self.x0, self.y0, self.cell, self.nx, self.ny = first.x0, first.y0, first.cell, first.nx, first.ny
-        self.labels = sum(m.labels.astype(np.int16) * 3**j for j, m in enumerate(masks)).astype(np.int8)
+        self.labels = sum(m.labels.astype(np.int16) * 3**j for j, m in enumerate(masks)).astype(np.uint8)
         self.outside_code = sum(MASK_MIXED * 3**j for j in range(len(masks)))
 
 

@@ -1,6 +1,13 @@
-"""The sub-score passes over tracked states, all plans of all scenes at once: the map flags (DAC, DDC,
+"""The sub-score passes over tracked states, all plans of all scenes at once: the map flags (DAC, DDC, LK,
 intersections), agent contacts (NC) and projected contacts (TTC), red lights (TLC), lane keeping (LK),
-progress, extended comfort (EC) and the open-loop keys on the raw plans.
+progress, comfort (C, C2, HC), extended comfort (EC) and the open-loop keys on the raw plans.
+
+Every pass computes NAVSIM v1.1's (PDMS) and v2's (EPDMS) variant from one set of contacts: they differ only
+in which agents take part (v2 drops those whose box touches the ego footprint at t = 0) and in TTC's last
+tested step (4.0 s and 3.1 s).
+
+:func:`score_tracked` is the entry point for tracked states of one scene (or of a modified copy of its cache,
+:func:`rtw_drive.scoring.cache.cache_with_agents`), as PDM-Closed's selection uses it.
 """
 
 from __future__ import annotations
@@ -13,7 +20,7 @@ import shapely
 
 from rtw_drive.scenes.scene import N_PLAN, N_STATES, PLAN_STEP
 from rtw_drive.scenes.vehicle import EGO_FRONT
-from rtw_drive.scoring.aggregation import CONVENTIONS, _comfort_inputs
+from rtw_drive.scoring.aggregation import CONVENTIONS
 from rtw_drive.scoring.batch import DT, _Batch, _to_world
 from rtw_drive.scoring.geometry import (
     EGO_HALF_LENGTH,
@@ -38,25 +45,23 @@ from rtw_drive.scoring.metrics import (
     traffic_light,
     ttc,
 )
-from rtw_drive.scoring.tracking import (
-    HEADING,
-    SPEED,
-    track,
-)
+from rtw_drive.scoring.tracking import ACCEL, HEADING, SPEED, YAW_ACCEL, YAW_RATE, track
 
 if TYPE_CHECKING:
     from rtw_drive.scoring.cache import SceneCache
 
-
-_DRIVABLE, _INTERSECTION, _SAME_DIRECTION, _NEAR_CENTERLINE = 0, 1, 2, 3
+#: Masks of a scene's :class:`~rtw_drive.scoring.geometry.MultiMask`, in this order.
+_DRIVABLE, _INTERSECTION, _ON_ROUTE, _NEAR_ROUTE = 0, 1, 2, 3
+#: Raw keys of :func:`_score_batch`.
+RAW_KEYS = ("nc", "nc_epdms", "dac", "ddc", "ddc_v1_1", "tlc", "ttc", "ttc_epdms", "lk", "progress", "comfort", "comfort_v2")
 
 
 @dataclass
 class _Geo:
     """Per-plan-step map flags."""
 
-    off_road: np.ndarray
-    in_inter: np.ndarray
+    off_road: np.ndarray  # (N, T) a footprint corner strictly inside no drivable polygon
+    in_inter: np.ndarray  # (N, T) box centre strictly inside an intersection polygon
 
 
 def _agent_pairs(batch: _Batch, cidx: np.ndarray, centers: np.ndarray, speeds: np.ndarray, lookahead: float):
@@ -114,73 +119,95 @@ def _gather_pairs(batch: _Batch, cidx: np.ndarray, states: np.ndarray, centers: 
 _CULL_MARGIN = 0.05
 
 
-def _contacts(batch: _Batch, pairs: _Pairs, states: np.ndarray, centers: np.ndarray, geo: _Geo) -> np.ndarray:
-    """NC per plan."""
-    n = states.shape[0]
+def _overlaps(batch: _Batch, pairs: _Pairs, states: np.ndarray, centers: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(pair, step) of every overlap of the ego footprint and an agent box at the same step (touching included):
+    NC's contacts, and TTC's hits of the 0 s projection."""
     if not len(pairs.plan):
-        return np.ones(n)
+        return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
     p, t = np.nonzero(pairs.valid & (pairs.d2 <= pairs.reach2))
+    i, a = pairs.plan[p], pairs.agent[p]
+    st, g, c = states[i, t], batch.xyhv[a, t], centers[i, t]
+    hit = obb_intersect(c[:, 0], c[:, 1], st[:, 2], EGO_HALF_LENGTH, EGO_HALF_WIDTH, g[:, 0], g[:, 1], g[:, 2],
+                        batch.hl[a], batch.hw[a])  # fmt: skip
+    return p[hit], t[hit]
+
+
+def _contacts(
+    batch: _Batch, pairs: _Pairs, states: np.ndarray, geo: _Geo, overlaps: tuple[np.ndarray, np.ndarray]
+) -> tuple[np.ndarray, np.ndarray]:
+    """NC per plan: (PDMS: every agent, EPDMS: without the agents touching the ego at t = 0)."""
+    n = states.shape[0]
+    p, t = overlaps
     if not len(p):
-        return np.ones(n)
+        return np.ones(n), np.ones(n)
     i, s_, a = pairs.plan[p], pairs.scene[p], pairs.agent[p]
     st, g = states[i, t], batch.xyhv[a, t]
     hl, hw = batch.hl[a], batch.hw[a]
-    c = centers[i, t]
-    hit = obb_intersect(c[:, 0], c[:, 1], st[:, 2], EGO_HALF_LENGTH, EGO_HALF_WIDTH, g[:, 0], g[:, 1], g[:, 2], hl, hw)
-    i, s_, a, t, st, g, hl, hw = i[hit], s_[hit], a[hit], t[hit], st[hit], g[hit], hl[hit], hw[hit]
-    if not len(i):
-        return np.ones(n)
     ch, sh = np.cos(st[:, 2]), np.sin(st[:, 2])
     front = obb_intersect(st[:, 0] + EGO_FRONT * ch, st[:, 1] + EGO_FRONT * sh, st[:, 2], 0.0, EGO_HALF_WIDTH,
                           g[:, 0], g[:, 1], g[:, 2], hl, hw)  # fmt: skip
     rel = relative_angle(st[:, 0], st[:, 1], st[:, 2], g[:, 0], g[:, 1])
-    static = batch.static[a]
-    cat = collision.classify_contacts(st[:, SPEED], g[:, 3], static, rel, front)
+    cat = collision.classify_contacts(st[:, SPEED], batch.first_speed[a], batch.static[a], rel, front)
     flag = geo.off_road[i, t].copy()
     need = (cat == collision.LATERAL) & ~flag
     if need.any():
         flag[need] = batch.multi_lane(s_[need], st[need])
-    values = collision.contact_values(cat, flag, static)
+    values = collision.contact_values(cat, flag, batch.static[a])
+    # the ignore rule is per (plan, agent): dropping other agents changes nothing for the ones kept
     keep = collision.before_first_clear(i * (batch.n_agents + 1) + a, t, values == 1.0)
-    return collision.no_at_fault_collision(n, i[keep], values[keep])
+    nc = collision.no_at_fault_collision(n, i[keep], values[keep])
+    keep_e = keep & ~batch.contact_t0[a]
+    return nc, collision.no_at_fault_collision(n, i[keep_e], values[keep_e])
 
 
 def _ttc(
-    batch: _Batch, pairs: _Pairs, cidx: np.ndarray, states: np.ndarray, centers: np.ndarray, geo: _Geo
+    batch: _Batch,
+    pairs: _Pairs,
+    cidx: np.ndarray,
+    states: np.ndarray,
+    centers: np.ndarray,
+    geo: _Geo,
+    overlaps: tuple[np.ndarray, np.ndarray],
 ) -> tuple[np.ndarray, np.ndarray]:
-    """TTC (PDMS, 4 s) and TTC (EPDMS, 1 s window) per plan."""
+    """TTC per plan: (PDMS: steps 0 ... 4.0 s, every agent; EPDMS: steps 0 ... 3.1 s, without the agents touching
+    the ego at t = 0)."""
     n = states.shape[0]
     if not len(pairs.plan):
         return np.ones(n), np.ones(n)
     rows_i, rows_t, rows_rel, rows_a, rows_order = [], [], [], [], []
-    # per (pair, step): the ego centre moved k steps along its heading at its speed, against the agent k
-    # steps later (shifted views of the gathered (P, T) arrays; only close candidates are gathered)
-    speed = states[..., SPEED]
+    # per (pair, step): the ego centre moved k steps along its heading at |speed|, against the agent k steps
+    # later (shifted views of the gathered (P, T) arrays; only close candidates are gathered)
+    speed = np.abs(states[..., SPEED])
     vel = np.where(speed >= ttc.MOVING_SPEED, speed, np.nan) * DT  # NaN: not moving, never close
     vx64, vy64 = vel * np.cos(states[..., HEADING]), vel * np.sin(states[..., HEADING])
     vx, vy = vx64.astype(np.float32)[pairs.plan], vy64.astype(np.float32)[pairs.plan]
-    for k in ttc.PROJECTION_STEPS:
-        tt = N_STATES - k
-        dx = pairs.ex[:, :tt] + k * vx[:, :tt] - pairs.ax[:, k:]
-        dy = pairs.ey[:, :tt] + k * vy[:, :tt] - pairs.ay[:, k:]
-        close = (dx * dx + dy * dy <= pairs.reach2) & pairs.valid[:, k:]
-        p, t = np.nonzero(close)
+    for j, k in enumerate(ttc.PROJECTION_STEPS):
+        if k == 0:  # the unmoved footprint: NC's overlaps, at the steps where the ego moves
+            p, t = overlaps
+            keep = np.isfinite(vel[pairs.plan[p], t])
+            p, t = p[keep], t[keep]
+            g, st = batch.xyhv[pairs.agent[p], t], states[pairs.plan[p], t]
+        else:
+            tt = N_STATES - k
+            dx = pairs.ex[:, :tt] + k * vx[:, :tt] - pairs.ax[:, k:]
+            dy = pairs.ey[:, :tt] + k * vy[:, :tt] - pairs.ay[:, k:]
+            p, t = np.nonzero((dx * dx + dy * dy <= pairs.reach2) & pairs.valid[:, k:])
+            a = pairs.agent[p]
+            g = batch.xyhv[a, t + k]
+            i_ = pairs.plan[p]
+            st = states[i_, t]
+            cx = centers[i_, t, 0] + k * vx64[i_, t]
+            cy = centers[i_, t, 1] + k * vy64[i_, t]
+            hit = obb_intersect(cx, cy, st[:, HEADING], EGO_HALF_LENGTH, EGO_HALF_WIDTH, g[:, 0], g[:, 1], g[:, 2],
+                                batch.hl[a], batch.hw[a])  # fmt: skip
+            p, t, g, st = p[hit], t[hit], g[hit], st[hit]
         if not len(p):
             continue
-        a = pairs.agent[p]
-        g = batch.xyhv[a, t + k]
-        st = states[pairs.plan[p], t]
-        i_ = pairs.plan[p]
-        cx = centers[i_, t, 0] + k * vx64[i_, t]
-        cy = centers[i_, t, 1] + k * vy64[i_, t]
-        hit = obb_intersect(cx, cy, st[:, HEADING], EGO_HALF_LENGTH, EGO_HALF_WIDTH, g[:, 0], g[:, 1], g[:, 2],
-                            batch.hl[a], batch.hw[a])  # fmt: skip
-        p, t, g, st = p[hit], t[hit], g[hit], st[hit]
         rows_i.append(pairs.plan[p])
         rows_t.append(t)
         rows_rel.append(relative_angle(st[:, 0], st[:, 1], st[:, 2], g[:, 0], g[:, 1]))
         rows_a.append(pairs.agent[p])
-        rows_order.append(t * len(ttc.PROJECTION_STEPS) + ttc.PROJECTION_STEPS.index(k))
+        rows_order.append(t * len(ttc.PROJECTION_STEPS) + j)
     if not rows_i:
         return np.ones(n), np.ones(n)
     i, t, rel = np.concatenate(rows_i), np.concatenate(rows_t), np.concatenate(rows_rel)
@@ -188,16 +215,22 @@ def _ttc(
     cat = ttc.classify_ttc_hits(rel)
     violation = cat == ttc.VIOLATION
     need = cat == ttc.NEEDS_FLAG
-    flag = geo.off_road[i, t] | geo.in_inter[i, t]
+    flag = geo.off_road[i, t].copy()
     lazy = need & ~flag
     if lazy.any():
-        flag[lazy] = batch.multi_lane(cidx[i[lazy]], states[i[lazy], t[lazy]])
+        # rear axle strictly inside an intersection polygon (lane connectors do not count), or several lanes
+        st = states[i[lazy], t[lazy]]
+        sc = cidx[i[lazy]]
+        f = batch.masks.contains(sc, st[:, 0], st[:, 1], which=_INTERSECTION)
+        if not f.all():
+            f[~f] = batch.multi_lane(sc[~f], st[~f])
+        flag[lazy] = f
     violation |= need & flag
-    # as NAVSIM: an agent whose projected contact was harmless is ignored from then on
+    # as NAVSIM: an agent whose projected contact was harmless is ignored from then on (per plan and agent, so
+    # dropping the agents touching the ego at t = 0 and the steps after 3.1 s changes nothing for the rest)
     keep = collision.before_first_clear(i * (batch.n_agents + 1) + a, order, ~violation)
-    i, t, violation = i[keep], t[keep], violation[keep]
-    window = t <= ttc.EPDMS_WINDOW_STEPS
-    return ttc.time_to_collision(n, i, violation), ttc.time_to_collision(n, i[window], violation[window])
+    keep_e = keep & (t <= ttc.EPDMS_LAST_STEP) & ~batch.contact_t0[a]
+    return ttc.time_to_collision(n, i[keep], violation[keep]), ttc.time_to_collision(n, i[keep_e], violation[keep_e])
 
 
 def _red_light(batch: _Batch, cidx: np.ndarray, states: np.ndarray, centers: np.ndarray) -> np.ndarray:
@@ -220,8 +253,8 @@ def _red_light(batch: _Batch, cidx: np.ndarray, states: np.ndarray, centers: np.
     return out
 
 
-def _score_batch(batch: _Batch, cidx: np.ndarray, states: np.ndarray, light: bool = False) -> dict[str, np.ndarray]:
-    """Raw sub-scores (no EP normalisation) of tracked states (N, 41, 9); ``cidx`` indexes ``batch.caches``."""
+def _score_batch(batch: _Batch, cidx: np.ndarray, states: np.ndarray) -> dict[str, np.ndarray]:
+    """Raw sub-scores (:data:`RAW_KEYS`, no EP) of tracked states (N, 41, 9); ``cidx`` indexes ``batch.caches``."""
     centers = ego_box_centers(states)
     corners = ego_corners(states)
     inside = batch.masks.contains(cidx[:, None, None], corners[..., 0], corners[..., 1], which=_DRIVABLE)
@@ -229,40 +262,88 @@ def _score_batch(batch: _Batch, cidx: np.ndarray, states: np.ndarray, light: boo
     in_inter = batch.masks.contains(cidx[:, None], centers[..., 0], centers[..., 1], which=_INTERSECTION, codes=codes)
     geo = _Geo(off_road=drivable.off_drivable_steps(inside), in_inter=in_inter)
     pairs = _gather_pairs(batch, cidx, states, centers)
-    out = {"dac": drivable.drivable_area_compliance(geo.off_road), "nc": _contacts(batch, pairs, states, centers, geo)}
-    same = batch.masks.contains(cidx[:, None], centers[..., 0], centers[..., 1], which=_SAME_DIRECTION, codes=codes)
-    outside = ~same & ~geo.in_inter
-    out["ddc"] = direction.driving_direction_compliance(direction.oncoming_distance(centers, outside))
+    out = {"dac": drivable.drivable_area_compliance(geo.off_road)}
+    overlaps = _overlaps(batch, pairs, states, centers)
+    out["nc"], out["nc_epdms"] = _contacts(batch, pairs, states, geo, overlaps)
+    on_route = batch.masks.contains(cidx[:, None], centers[..., 0], centers[..., 1], which=_ON_ROUTE, codes=codes)
+    out["ddc"] = direction.driving_direction_compliance(direction.oncoming_distance(centers, ~on_route & ~in_inter))
+    out["ddc_v1_1"] = direction.driving_direction_compliance(direction.oncoming_distance(centers, ~on_route))
     out["tlc"] = traffic_light.traffic_light_compliance(_red_light(batch, cidx, states, centers))
     end = shapely.line_locate_point(batch.routes[cidx], shapely.points(centers[:, -1]))
     out["progress"] = np.maximum(end - batch.start_progress[cidx], 0.0)
-    if light:
-        return out
-    out["ttc"], out["ttc_epdms"] = _ttc(batch, pairs, cidx, states, centers, geo)
+    out["ttc"], out["ttc_epdms"] = _ttc(batch, pairs, cidx, states, centers, geo, overlaps)
     out["lk"] = _lane_keeping(batch, cidx, centers, codes, geo)
+    out["comfort"], out["comfort_v2"] = _comfort(states)
     return out
 
 
+#: Steps at which LK first tests every plan exactly (any 20 consecutive steps hold two of them).
+_LK_PROBES = np.arange(0, N_STATES, 10)
+
+
 def _lane_keeping(batch: _Batch, cidx: np.ndarray, centers: np.ndarray, codes: np.ndarray, geo: _Geo) -> np.ndarray:
-    """LK per plan. The raster codes of the centres answer most points; the rest take the exact segment test."""
-    lab = (codes // 3**_NEAR_CENTERLINE) % 3
+    """LK per plan. The raster codes answer the centres far from the route centreline; the 1 m band around it is
+    all boundary cells, whose centres take the exact segment test. A plan whose centre is near the line and
+    outside intersections at every 10th step cannot stay far for 20 counted steps (LK = 1) and is not tested
+    further; only the others are tested at every step."""
+    lab = (codes // 3**_NEAR_ROUTE) % 3
     near = lab == MASK_IN
-    slow = np.nonzero(lab == MASK_MIXED)
-    if len(slow[0]):
-        # few points: one query per scene that has any (no per-call bank of all scenes' segment indices)
-        scene = cidx[slow[0]]
-        xs, ys = centers[(*slow, 0)], centers[(*slow, 1)]
-        res = np.zeros(len(scene), dtype=bool)
-        order = np.argsort(scene, kind="stable")
-        for grp in np.split(order, np.flatnonzero(np.diff(scene[order])) + 1):
-            res[grp] = batch.caches[scene[grp[0]]].near_centerline.contains(xs[grp], ys[grp])
-        near[slow] = res
-    return lane_keeping.lane_keeping(~near, geo.in_inter)
+    mixed = lab == MASK_MIXED
+
+    def exact(rows: np.ndarray, cols: np.ndarray) -> None:
+        if len(rows):
+            near[rows, cols] = batch.near_route.contains(cidx[rows], centers[rows, cols, 0], centers[rows, cols, 1])
+
+    probe = np.zeros_like(mixed)
+    probe[:, _LK_PROBES] = True
+    exact(*np.nonzero(mixed & probe))
+    undecided = ~np.all((near & ~geo.in_inter)[:, _LK_PROBES], axis=1)
+    exact(*np.nonzero(mixed & ~probe & undecided[:, None]))
+    out = np.ones(len(near))
+    if undecided.any():
+        out[undecided] = lane_keeping.lane_keeping(~near[undecided], geo.in_inter[undecided])
+    return out
 
 
-def _score_group(cache: SceneCache, states: np.ndarray, light: bool = False) -> dict[str, np.ndarray]:
+def _comfort(states: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """C (NAVSIM v1.1) and C2 (v2 / nuPlan, no history) per plan."""
+    c1, c2 = comfort.comfort_both(states[..., ACCEL], states[..., HEADING], states[..., YAW_RATE], states[..., YAW_ACCEL])
+    return c1.astype(np.float64), c2.astype(np.float64)
+
+
+def _history_comfort(batch: _Batch, cidx: np.ndarray, states: np.ndarray) -> np.ndarray:
+    """HC per plan: C2 on the scene's 14 past states followed by the 41 tracked ones."""
+    return comfort.history_comfort(
+        batch.take("past_lon", cidx),
+        batch.take("past_heading", cidx),
+        states[..., ACCEL],
+        states[..., HEADING],
+        states[..., YAW_RATE],
+        states[..., YAW_ACCEL],
+    )
+
+
+def _score_group(cache: SceneCache, states: np.ndarray) -> dict[str, np.ndarray]:
     """Raw sub-scores of one scene's tracked states."""
-    return _score_batch(_Batch([cache]), np.zeros(len(states), dtype=np.int64), states, light)
+    return _score_batch(_Batch([cache]), np.zeros(len(states), dtype=np.int64), states)
+
+
+def score_tracked(cache: SceneCache, states: np.ndarray, history: bool = True) -> dict[str, np.ndarray]:
+    """The sub-scores (all but EP and EC) of tracked states of one scene, each (N,).
+
+    :param cache: the scene's cache (:func:`rtw_drive.scoring.cache.get_cache`), or a modified copy of it (such
+        as :func:`rtw_drive.scoring.cache.cache_with_agents` with forecast agents)
+    :param states: (N, 41, 9) states in the layout of :mod:`rtw_drive.scoring.tracking`
+    :param history: compute HC on the scene's past (else HC = 1, as for a trajectory scored without history)
+    :return: :data:`RAW_KEYS` (``nc``, ``ttc``: PDMS / v1.1; ``nc_epdms``, ``ttc_epdms``: EPDMS / v2; ``ddc``: v2
+        rule, ``ddc_v1_1``: v1.1's reported one; ``comfort``: C, ``comfort_v2``: C2; ``progress`` in m) and ``hc``
+    """
+    states = np.asarray(states, dtype=np.float64)
+    batch = _Batch([cache])
+    cidx = np.zeros(len(states), dtype=np.int64)
+    out = _score_batch(batch, cidx, states)
+    out["hc"] = _history_comfort(batch, cidx, states) if history else np.ones(len(states))
+    return out
 
 
 def _open_loop_collisions(batch: _Batch, cidx: np.ndarray, plans_ego: np.ndarray, poses: np.ndarray) -> np.ndarray:
@@ -293,7 +374,10 @@ def _open_loop_collisions(batch: _Batch, cidx: np.ndarray, plans_ego: np.ndarray
     return out
 
 
-def _extended_comfort(batch, cidx, sig, previous_plans) -> tuple[np.ndarray, np.ndarray]:
+def _extended_comfort(
+    batch: _Batch, cidx: np.ndarray, states: np.ndarray, previous_plans: np.ndarray | None, navsim_compat: bool
+) -> tuple[np.ndarray, np.ndarray]:
+    """EC and ``ec_available`` per plan; ``previous_plans`` rows with NaN mean "no earlier plan"."""
     n = len(cidx)
     ec = np.ones(n)
     available = np.zeros(n)
@@ -306,12 +390,11 @@ def _extended_comfort(batch, cidx, sig, previous_plans) -> tuple[np.ndarray, np.
     if not ok.any():
         return ec, available
     rows = np.flatnonzero(ok)
-    ps = batch.take("prev_state", cidx)[rows]
+    ps = batch.take_variant("prev_init", cidx[rows], navsim_compat)  # pose (3), speed, accel, yaw rate, steering
     world = _to_world(ps[:, None, :3], prev[rows])
-    states = track(world, ps[:, :3], ps[:, 3], ps[:, 4], ps[:, 5])
-    psig = comfort.comfort_signals(*_comfort_inputs(states))
-    cur = {k: v[rows] for k, v in sig.items()}
-    ec[rows] = extended_comfort.extended_comfort(cur, psig)
+    pst = track(world, ps[:, :3], ps[:, 3], ps[:, 4], ps[:, 5], ps[:, 6], navsim_compat=navsim_compat)
+    cur = states[rows]
+    ec[rows] = extended_comfort.extended_comfort(cur[..., ACCEL], cur[..., HEADING], pst[..., ACCEL], pst[..., HEADING])
     available[rows] = 1.0
     return ec, available
 

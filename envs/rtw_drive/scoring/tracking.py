@@ -1,4 +1,4 @@
-"""Batched LQR tracker and kinematic bicycle model (SCORING.md section 2).
+"""Batched LQR tracker and kinematic bicycle model (docs/scoring.md section 2).
 
 This follows nuPlan's ``LQRTracker`` / ``KinematicBicycleModel`` in the batched form NAVSIM's PDM
 simulator uses, vectorised over any number of plans:
@@ -10,6 +10,10 @@ simulator uses, vectorised over any number of plans:
    the plan (cos^2 + sin^2 = 1), so it is one constant 40 x 40 matrix applied to the displacements
    projected on the reference headings; the curvature fit is solved as an equivalent tridiagonal system
    (same minimiser, see :func:`_fit_curvature`).
+
+   With ``navsim_compat=True`` (the default) the velocity fit uses NAVSIM's acceleration-difference
+   matrix, which its batch tracker builds wrongly (quirk 1: the penalty falls on a_0 ... a_36 themselves
+   and on a_38 - a_37, see :func:`acceleration_difference_matrix`); ``navsim_compat=False`` uses nuPlan's.
 2. At each of the 40 steps, from the current simulated state:
 
    - the reference velocity is the fitted velocity ``tracking_horizon`` (10) steps ahead (clipped to the
@@ -27,8 +31,8 @@ simulator uses, vectorised over any number of plans:
    lags on the commands (acceleration time constant 0.2 s, steering-angle time constant 0.05 s); the
    steering angle is clipped to +-pi/3; yaw rate = v tan(steering) / wheelbase.
 
-The initial steering angle is not part of a :class:`~rtw_drive.scenes.scene.Scene`; :func:`initial_steering`
-derives it from the yaw rate and speed (atan(wheelbase * yaw_rate / speed), 0 below 0.2 m/s).
+The initial state is the caller's: the scorer starts NAVSIM's way from steering 0 and yaw rate 0 (quirk 3)
+or, corrected, from :func:`initial_steering` of the scene's yaw rate.
 
 State layout of the output (index constants below): x, y, heading, speed, acceleration, yaw rate,
 steering angle, steering rate, yaw acceleration.
@@ -40,6 +44,7 @@ import numpy as np
 
 from rtw_drive.scenes.vehicle import EGO_WHEELBASE
 from rtw_drive.scoring.geometry import interpolate_plan
+from rtw_drive.scoring.rowwise import cols_matmul
 
 X, Y, HEADING, SPEED, ACCEL, YAW_RATE, STEER, STEER_RATE, YAW_ACCEL = range(9)
 N_STATE_FIELDS = 9
@@ -59,20 +64,36 @@ INITIAL_CURVATURE_PENALTY = 1e-10
 STOPPING_GAIN = 0.5
 STOPPING_VELOCITY = 0.2
 
-_VELOCITY_FIT_CACHE: dict[int, np.ndarray] = {}
+_VELOCITY_FIT_CACHE: dict[tuple[int, bool], np.ndarray] = {}
 
 
-def _velocity_fit_matrix(m: int) -> np.ndarray:
+def acceleration_difference_matrix(m: int, navsim_compat: bool = True) -> np.ndarray:
+    """The (m - 2, m - 1) matrix whose rows the jerk penalty squares, applied to the m - 1 fitted accelerations.
+
+    nuPlan's (``navsim_compat=False``) is the banded difference matrix: row i gives a_{i+1} - a_i. NAVSIM's batch
+    tracker writes the -1 diagonal over the +1 one, so that only the last row keeps its +1: rows 0 ... m - 4
+    give -a_i and row m - 3 gives a_{m-2} - a_{m-3} (navsim issues #52, #136).
+    """
+    band = np.zeros((m - 2, m - 1))
+    if navsim_compat:
+        band[:, 1:] = np.eye(m - 2)
+        band[:, :-1] = -np.eye(m - 2)
+    else:
+        band[:, 1:] += np.eye(m - 2)
+        band[:, :-1] -= np.eye(m - 2)
+    return band
+
+
+def _velocity_fit_matrix(m: int, navsim_compat: bool = True) -> np.ndarray:
     """Constant (m, m) matrix V with velocity_profile = p @ V.T for m projected displacements p."""
-    if m not in _VELOCITY_FIT_CACHE:
+    key = (m, bool(navsim_compat))
+    if key not in _VELOCITY_FIT_CACHE:
         c = np.full(m, DT**2)
         c[0] = DT
         j = np.arange(m)
         count = m - np.maximum(j[:, None], j[None, :])  # rows i >= max(j, k)
         ata = c[:, None] * c[None, :] * count
-        band = np.zeros((m - 2, m - 1))
-        band[:, 1:] += np.eye(m - 2)
-        band[:, :-1] -= np.eye(m - 2)
+        band = acceleration_difference_matrix(m, navsim_compat)
         reg = np.concatenate([np.zeros((m - 2, 1)), band], axis=1)
         solve = np.linalg.pinv(ata + JERK_PENALTY * reg.T @ reg)  # (m, m)
         # A^T p = c * reverse-cumsum(p): as a matrix, L[j, i] = c_j for i >= j.
@@ -81,8 +102,8 @@ def _velocity_fit_matrix(m: int) -> np.ndarray:
         integ = np.zeros((m, m))
         integ[:, 0] = 1.0
         integ[1:, 1:] = np.tril(np.ones((m - 1, m - 1))) * DT
-        _VELOCITY_FIT_CACHE[m] = integ @ coef
-    return _VELOCITY_FIT_CACHE[m]
+        _VELOCITY_FIT_CACHE[key] = integ @ coef
+    return _VELOCITY_FIT_CACHE[key]
 
 
 def fast_wrap(angle: np.ndarray) -> np.ndarray:
@@ -93,19 +114,20 @@ def fast_wrap(angle: np.ndarray) -> np.ndarray:
 _TWO_PI = 2.0 * np.pi
 
 
-def fit_profiles(poses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Velocity and curvature profiles (N, M) fitted to (N, M+1, 3) reference poses (nuPlan's fits)."""
-    vel_t, curv_t = _fit_profiles_t(np.ascontiguousarray(np.moveaxis(poses, 1, 0)))
+def fit_profiles(poses: np.ndarray, navsim_compat: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """Velocity and curvature profiles (N, M) fitted to (N, M+1, 3) reference poses (nuPlan's fits; with
+    ``navsim_compat`` NAVSIM's acceleration-difference matrix, see :func:`acceleration_difference_matrix`)."""
+    vel_t, curv_t = _fit_profiles_t(np.ascontiguousarray(np.moveaxis(poses, 1, 0)), navsim_compat)
     return vel_t.T, curv_t.T
 
 
-def _fit_profiles_t(poses_t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _fit_profiles_t(poses_t: np.ndarray, navsim_compat: bool = True) -> tuple[np.ndarray, np.ndarray]:
     """Time-major version: (M+1, N, 3) poses -> (M, N) velocity and curvature profiles."""
     d = np.diff(poses_t, axis=0)
     h = poses_t[:-1, :, 2]
     proj = d[..., 0] * np.cos(h) + d[..., 1] * np.sin(h)  # (M, N)
     m = proj.shape[0]
-    velocity = _velocity_fit_matrix(m) @ proj  # (M, N)
+    velocity = cols_matmul(_velocity_fit_matrix(m, navsim_compat), proj)  # (M, N), each plan on its own
     dh = fast_wrap(d[..., 2])
     return velocity, _fit_curvature(velocity * DT, dh)
 
@@ -180,7 +202,7 @@ def _lateral_command(lat: np.ndarray, head: np.ndarray, steer: np.ndarray, v: np
     """
     w = _LAT
     dt, wb = DT, EGO_WHEELBASE
-    m0, m1, mc1, mc2, mc3 = _LAT_ROWS @ curv  # (5, N)
+    m0, m1, mc1, mc2, mc3 = cols_matmul(_LAT_ROWS, curv)  # (5, N)
     va = v * acc * dt
     aa = (acc * dt) ** 2
     vv = v * v
@@ -209,6 +231,7 @@ def track_reference(
     yaw_rate: np.ndarray,
     steering: np.ndarray | None = None,
     start_pose: np.ndarray | None = None,
+    navsim_compat: bool = True,
 ) -> np.ndarray:
     """Track 10 Hz reference poses with the LQR controller and the kinematic bicycle.
 
@@ -218,6 +241,7 @@ def track_reference(
     :param yaw_rate: (N,) initial yaw rate
     :param steering: (N,) initial steering angle; default :func:`initial_steering`
     :param start_pose: (N, 3) initial pose of the simulated ego; default the reference's first pose
+    :param navsim_compat: True for NAVSIM's speed-profile fit (quirk 1), False for nuPlan's
     :return: (N, T, 9) simulated states (see the module docstring for the field order)
     """
     reference = np.asarray(reference, dtype=np.float64)
@@ -227,7 +251,7 @@ def track_reference(
     accel = np.broadcast_to(np.asarray(accel, dtype=np.float64), (n,))
     yaw_rate = np.broadcast_to(np.asarray(yaw_rate, dtype=np.float64), (n,))
     steering = initial_steering(speed, yaw_rate) if steering is None else np.broadcast_to(steering, (n,))
-    vel_prof, curv_prof = _fit_profiles_t(ref_t)  # (M, N)
+    vel_prof, curv_prof = _fit_profiles_t(ref_t, navsim_compat)  # (M, N)
     n_prof = vel_prof.shape[0]
     out = np.zeros((N_STATE_FIELDS, t_len, n))
     start = reference[:, 0] if start_pose is None else np.broadcast_to(np.asarray(start_pose, dtype=np.float64), (n, 3))
@@ -280,6 +304,7 @@ def track(
     accel: np.ndarray,
     yaw_rate: np.ndarray,
     steering: np.ndarray | None = None,
+    navsim_compat: bool = True,
 ) -> np.ndarray:
     """Interpolate plans to 10 Hz (t = 0 pose included) and track them.
 
@@ -289,7 +314,8 @@ def track(
     :param accel: (N,) initial acceleration
     :param yaw_rate: (N,) initial yaw rate
     :param steering: (N,) initial steering angle (default: derived from yaw rate and speed)
+    :param navsim_compat: True for NAVSIM's speed-profile fit (quirk 1), False for nuPlan's
     :return: (N, 41, 9) tracked states
     """
     reference = interpolate_plan(plans_world, start_pose)
-    return track_reference(reference, speed, accel, yaw_rate, steering)
+    return track_reference(reference, speed, accel, yaw_rate, steering, navsim_compat=navsim_compat)

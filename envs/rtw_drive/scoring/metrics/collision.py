@@ -1,25 +1,22 @@
-"""NC, no at-fault collision (SCORING.md section 3), on sparse contact lists.
+"""NC, no at-fault collision (docs/scoring.md section 3), on sparse contact lists.
 
 The scorer finds the contacts (ego footprint and agent box overlapping at the same step, separating-axis
-test) and passes one entry per contact. Each contact is classified as nuPlan's ``get_collision_type``
-does, in this order:
+test, touching included) and passes one entry per contact. Each contact is classified as NAVSIM's
+``get_collision_type`` does; the first rule that matches decides:
 
-1. ego speed <= 0.05 m/s: not at fault (a stopped ego was hit);
-2. agent stopped (|speed| <= 0.05 m/s) or a static object: at fault;
-3. agent behind the ego (|angle between the ego heading and the direction from the ego's rear axle to the
-   agent's box centre| > 150 degrees): not at fault (rear-ended);
+1. ego |speed| <= 0.05 m/s: not at fault (a stopped ego was hit);
+2. a static object, or an agent whose |speed| at the first step it is present is <= 0.05 m/s: at fault
+   (NAVSIM judges "stopped" from the agent as first seen, not at the contact);
+3. agent behind the ego (angle from the ego heading to the direction from the ego rear axle to the agent's
+   box centre > 150 degrees): not at fault (rear-ended);
 4. the ego's front edge (the segment between its front corners) touches the agent box: at fault;
-5. otherwise a lateral contact: at fault only if the ego is in several lanes at once (more than one
-   lane polygon holds a footprint corner and none holds all four, as NAVSIM) or off the drivable area
-   (a corner outside every drivable polygon) at that step. The scorer evaluates this flag lazily, only for lateral contacts.
+5. otherwise a lateral contact: at fault only if at that step the ego is in several lanes at once or off
+   the drivable area (the scorer evaluates this flag lazily, only for lateral contacts).
 
 An at-fault contact with a vehicle, pedestrian or cyclist gives 0, with a static object 0.5; NC is the
-minimum over all contacts of the plan (1 without any). Agents whose ``valid`` flag is False at a step
-are not there at that step; agents already in contact with the ego at t = 0 are ignored for the whole
-plan. As in NAVSIM, an agent is ignored for the rest of the plan after its first not-at-fault contact
-(:func:`before_first_clear`): the agents are non-reactive, so a car that rear-ends the ego drives on
-through it, and without this rule the later, lateral or frontal phase of the same crash would be
-blamed on the ego.
+minimum over the plan's contacts (1 without any). After a not-at-fault contact the agent is ignored for the
+rest of the plan (:func:`before_first_clear`). Which agents take part at all is the scorer's business: for
+PDMS (v1.1) every agent, for EPDMS (v2) not those whose box touches the ego footprint at t = 0.
 """
 
 from __future__ import annotations
@@ -40,12 +37,13 @@ def classify_contacts(
     relative_angle: np.ndarray,
     front_contact: np.ndarray,
 ) -> np.ndarray:
-    """Contact categories: NOT_AT_FAULT, AT_FAULT, or LATERAL (at fault only with the lane/off-road flag).
+    """Contact categories: NOT_AT_FAULT, AT_FAULT, or LATERAL (at fault only with the lane / off-road flag).
 
     :param ego_speed: ego speed at the contact
-    :param agent_speed: agent speed at the contact
+    :param agent_speed: the agent's speed that decides "stopped": NAVSIM's, the one at the first step it is present
     :param agent_static: True for static objects
-    :param relative_angle: |angle| from the ego heading to the agent centre, seen from the rear axle (rad)
+    :param relative_angle: angle from the ego heading to the agent centre, seen from the rear axle (rad; NaN
+        where undefined, which is neither ahead nor behind)
     :param front_contact: True where the ego's front edge touches the agent box
     """
     cat = np.full(np.shape(ego_speed), LATERAL, dtype=np.int8)
@@ -64,7 +62,7 @@ def contact_values(category: np.ndarray, lateral_flag: np.ndarray, agent_static:
 
 def before_first_clear(pair_key: np.ndarray, order: np.ndarray, clear: np.ndarray) -> np.ndarray:
     """Mask of the contacts that come no later than the first not-at-fault ("clear") contact of their
-    (plan, agent) pair: after such a contact NAVSIM ignores the agent for the rest of the plan.
+    (plan, agent) pair: after such a contact the agent is ignored for the rest of the plan.
 
     :param pair_key: (K,) integer id of the (plan, agent) pair of each contact
     :param order: (K,) time order of the contacts (step, or step and projection)

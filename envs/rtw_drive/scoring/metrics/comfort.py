@@ -1,23 +1,31 @@
-"""C (comfort) and HC (history comfort), SCORING.md section 3.
+"""C (comfort, NAVSIM v1.1), C2 (the comfort test of NAVSIM v2 and nuPlan) and HC (history comfort), docs/scoring.md
+section 3.
 
-C is 1 only if at every step all six hold (strict bounds): longitudinal acceleration in (-4.05, 2.40);
-|lateral acceleration| < 4.89; |jerk| < 8.37 (derivative of the acceleration magnitude); |longitudinal
-jerk| < 4.13; |yaw rate| < 0.95; |yaw acceleration| < 1.93. As in NAVSIM's ``pdm_comfort_metrics``:
-accelerations are smoothed with a Savitzky-Golay filter (window 8 states, order 2, scipy's ``interp``
-edges); jerks are the order-2, window-15 Savitzky-Golay derivative of the smoothed accelerations; the yaw
-rate and yaw acceleration are Savitzky-Golay derivatives (window 5; order 2 resp. 3) of the unwrapped
-heading; accelerations and jerks are rounded to 8 decimals. Windows longer than the sequence are cut to
-its length (and to an odd length for derivatives where needed).
+Six signals are filtered from the tracked states and checked against strict bounds at every step: longitudinal
+acceleration in (-4.05, 2.40) m/s^2, |lateral acceleration| < 4.89 m/s^2, |jerk| < 8.37 m/s^3 (derivative of
+the acceleration magnitude), |longitudinal jerk| < 4.13 m/s^3, |yaw rate| < 0.95 rad/s and |yaw acceleration|
+< 1.93 rad/s^2. Filters are Savitzky-Golay (scipy, "interp" edges, 0.1 s spacing; a window longer than the
+sequence is cut to its length); every filtered signal is rounded to 8 decimals.
 
-Inputs: the longitudinal acceleration is the tracked state's; the lateral acceleration is
-speed * yaw rate (the kinematic bicycle has no lateral slip, so this is the centripetal acceleration of
-the rear axle; NAVSIM reads a lateral acceleration state that its bicycle model keeps at 0).
+The two tests differ in their windows and in where the longitudinal acceleration is taken:
 
-HC runs the same test on the ego's past 1.5 s (15 past states) prepended to the 41 tracked states. The
-past speed, acceleration and yaw rate come from finite differences of ``scene.ego.past_poses`` (speed:
-displacement projected on the heading per 0.1 s); 1 where there is no history.
+============================  ============================  ===============================================
+signal                        C (v1.1)                      C2 (v2 / nuPlan)
+============================  ============================  ===============================================
+longitudinal acceleration     a_x, window = whole sequence  a_x + 1.461 (w^2 + w') (box centre), window 8
+lateral acceleration          a_y, window = whole sequence  a_y, window 8
+jerk                          d/dt of S8(|(a_x, a_y)|),     d/dt of S8(|(a_x, a_y)|), window 15
+                              window = whole sequence
+longitudinal jerk             d/dt of S8(a_x), whole seq.   d/dt of the C2 longitudinal acceleration, 15
+yaw rate / yaw acceleration   1st / 2nd derivative of the unwrapped heading, window 5, order 2 / 3 (both)
+============================  ============================  ===============================================
 
-All filters are linear, so each is one cached (T, T) matrix applied to every plan at once.
+(S8: the window-8 order-2 smoothing, rounded.) w and w' are the yaw-rate and yaw-acceleration states. The
+kinematic bicycle keeps the lateral acceleration at 0, so ``lat_accel`` may be passed as ``None``.
+
+HC runs C2 on 55 states: 14 past states (:func:`history_signals`) followed by the 41 tracked ones.
+
+Every filter is linear, so each is one cached (T, T) matrix applied to all plans at once.
 """
 
 from __future__ import annotations
@@ -27,6 +35,8 @@ from functools import lru_cache
 import numpy as np
 from scipy.signal import savgol_filter
 
+from rtw_drive.scoring.rowwise import rows_matmul
+
 DT = 0.1
 MIN_LON_ACCEL, MAX_LON_ACCEL = -4.05, 2.40
 MAX_LAT_ACCEL = 4.89
@@ -35,15 +45,27 @@ MAX_LON_JERK = 4.13
 MAX_YAW_RATE = 0.95
 MAX_YAW_ACCEL = 1.93
 ACCEL_WINDOW, JERK_WINDOW, YAW_WINDOW = 8, 15, 5
+#: Rear axle to box centre (m): where C2 takes the longitudinal acceleration.
+CENTER_OFFSET = 1.461
+DECIMALS = 8
+#: NAVSIM's order of the six checks.
+FLAG_NAMES = ("lon_accel", "lat_accel", "jerk", "lon_jerk", "yaw_accel", "yaw_rate")
+#: Past states HC prepends: t = -1.5, -1.4, ..., -0.2 s.
+N_HISTORY = 14
+_KNOTS = (0, 5, 10, 15)  # rows of the (16, 3) past poses at -1.5, -1.0, -0.5, 0 s
 
 
 @lru_cache(maxsize=64)
 def savgol_matrix(n: int, window: int, poly: int, deriv: int = 0) -> np.ndarray:
-    """(n, n) matrix M with savgol_filter(y) = y @ M.T along the last axis."""
+    """(n, n) matrix M with savgol_filter(y, min(window, n), poly, deriv) = y @ M.T along the last axis."""
     window = min(window, n)
     if poly >= window:
         raise ValueError(f"savgol: polynomial order {poly} needs a window longer than {window}")
     return savgol_filter(np.eye(n), window, poly, deriv=deriv, delta=DT, axis=0)
+
+
+def _filt(y: np.ndarray, window: int, poly: int, deriv: int = 0) -> np.ndarray:
+    return np.round(rows_matmul(y, savgol_matrix(y.shape[-1], window, poly, deriv).T), DECIMALS)
 
 
 def unwrap(heading: np.ndarray) -> np.ndarray:
@@ -53,61 +75,142 @@ def unwrap(heading: np.ndarray) -> np.ndarray:
     return np.concatenate([heading[..., :1], heading[..., :1] + np.cumsum(d, axis=-1)], axis=-1)
 
 
-def comfort_signals(lon_accel: np.ndarray, lat_accel: np.ndarray, heading: np.ndarray) -> dict[str, np.ndarray]:
-    """The six filtered comfort signals (each (N, T)) from raw (N, T) accelerations and headings."""
-    n = lon_accel.shape[-1]
-    acc_m = savgol_matrix(n, ACCEL_WINDOW, 2).T
-    jerk_m = savgol_matrix(n, JERK_WINDOW, 2, 1).T
-    ax = np.round(lon_accel @ acc_m, 8)
-    ay = np.round(lat_accel @ acc_m, 8)
-    mag = np.round(np.hypot(lon_accel, lat_accel) @ acc_m, 8)
+def _yaw_signals(heading: np.ndarray) -> dict[str, np.ndarray]:
     h = unwrap(heading)
-    return {
-        "lon_accel": ax,
-        "lat_accel": ay,
-        "jerk": np.round(mag @ jerk_m, 8),
-        "lon_jerk": np.round(ax @ jerk_m, 8),
-        "yaw_rate": np.round(h @ savgol_matrix(n, YAW_WINDOW, 2, 1).T, 8),
-        "yaw_accel": np.round(h @ savgol_matrix(n, YAW_WINDOW, 3, 2).T, 8),
+    return {"yaw_rate": _filt(h, YAW_WINDOW, 2, 1), "yaw_accel": _filt(h, YAW_WINDOW, 3, 2)}
+
+
+def comfort_signals(lon_accel: np.ndarray, lat_accel: np.ndarray | None, heading: np.ndarray) -> dict[str, np.ndarray]:
+    """The six filtered signals of C (NAVSIM v1.1), each (N, T), from (N, T) rear-axle accelerations and headings."""
+    n = lon_accel.shape[-1]
+    mag = np.abs(lon_accel) if lat_accel is None else np.hypot(lon_accel, lat_accel)
+    out = {
+        "lon_accel": _filt(lon_accel, n, 2),
+        "lat_accel": np.zeros_like(lon_accel) if lat_accel is None else _filt(lat_accel, n, 2),
+        "jerk": _filt(_filt(mag, ACCEL_WINDOW, 2), n, 2, 1),
+        "lon_jerk": _filt(_filt(lon_accel, ACCEL_WINDOW, 2), n, 2, 1),
     }
+    out.update(_yaw_signals(heading))
+    return out
+
+
+def comfort_signals_v2(
+    lon_accel: np.ndarray,
+    lat_accel: np.ndarray | None,
+    heading: np.ndarray,
+    yaw_rate: np.ndarray,
+    yaw_accel: np.ndarray,
+) -> dict[str, np.ndarray]:
+    """The six filtered signals of C2 (NAVSIM v2 / nuPlan), each (N, T); ``yaw_rate`` and ``yaw_accel`` are the
+    states the longitudinal acceleration is moved to the box centre with."""
+    mag = np.abs(lon_accel) if lat_accel is None else np.hypot(lon_accel, lat_accel)
+    lon_c = _filt(lon_accel + CENTER_OFFSET * (yaw_rate**2 + yaw_accel), ACCEL_WINDOW, 2)
+    out = {
+        "lon_accel": lon_c,
+        "lat_accel": np.zeros_like(lon_accel) if lat_accel is None else _filt(lat_accel, ACCEL_WINDOW, 2),
+        "jerk": _filt(_filt(mag, ACCEL_WINDOW, 2), JERK_WINDOW, 2, 1),
+        "lon_jerk": _filt(lon_c, JERK_WINDOW, 2, 1),
+    }
+    out.update(_yaw_signals(heading))
+    return out
+
+
+@lru_cache(maxsize=64)
+def _stacked_matrix(n: int, specs: tuple[tuple[int, int, int], ...]) -> np.ndarray:
+    return np.concatenate([savgol_matrix(n, *s).T for s in specs], axis=1)
+
+
+def _filt_many(y: np.ndarray, *specs: tuple[int, int, int]) -> list[np.ndarray]:
+    """Several rounded filters ``(window, order, derivative)`` of the same (N, T) signal in one product."""
+    n = y.shape[-1]
+    out = np.round(rows_matmul(y, _stacked_matrix(n, specs)), DECIMALS)
+    return [out[..., j * n : (j + 1) * n] for j in range(len(specs))]
+
+
+def comfort_both(
+    lon_accel: np.ndarray, heading: np.ndarray, yaw_rate: np.ndarray, yaw_accel: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """(N,) C and C2 of tracked states (lateral acceleration 0), sharing the filters the two tests have in common;
+    the same values as :func:`comfort_signals` and :func:`comfort_signals_v2` give."""
+    n = lon_accel.shape[-1]
+    yaw_r, yaw_a = _filt_many(unwrap(heading), (YAW_WINDOW, 2, 1), (YAW_WINDOW, 3, 2))
+    lon_n, lon_8 = _filt_many(lon_accel, (n, 2, 0), (ACCEL_WINDOW, 2, 0))
+    (mag_8,) = _filt_many(np.abs(lon_accel), (ACCEL_WINDOW, 2, 0))
+    jerk_n, jerk_15 = _filt_many(mag_8, (n, 2, 1), (JERK_WINDOW, 2, 1))
+    (lon_jerk_n,) = _filt_many(lon_8, (n, 2, 1))
+    (lon_c,) = _filt_many(lon_accel + CENTER_OFFSET * (yaw_rate**2 + yaw_accel), (ACCEL_WINDOW, 2, 0))
+    (lon_jerk_c,) = _filt_many(lon_c, (JERK_WINDOW, 2, 1))
+    zeros = np.zeros_like(lon_accel)
+    shared = {"lat_accel": zeros, "yaw_rate": yaw_r, "yaw_accel": yaw_a}
+    c1 = is_comfortable({"lon_accel": lon_n, "jerk": jerk_n, "lon_jerk": lon_jerk_n, **shared})
+    c2 = is_comfortable({"lon_accel": lon_c, "jerk": jerk_15, "lon_jerk": lon_jerk_c, **shared})
+    return c1, c2
+
+
+def comfort_flags(signals: dict[str, np.ndarray]) -> np.ndarray:
+    """(N, 6) bool: each check holds at every step, in NAVSIM's order (:data:`FLAG_NAMES`)."""
+    checks = {
+        "lon_accel": (signals["lon_accel"] > MIN_LON_ACCEL) & (signals["lon_accel"] < MAX_LON_ACCEL),
+        "lat_accel": np.abs(signals["lat_accel"]) < MAX_LAT_ACCEL,
+        "jerk": np.abs(signals["jerk"]) < MAX_JERK,
+        "lon_jerk": np.abs(signals["lon_jerk"]) < MAX_LON_JERK,
+        "yaw_accel": np.abs(signals["yaw_accel"]) < MAX_YAW_ACCEL,
+        "yaw_rate": np.abs(signals["yaw_rate"]) < MAX_YAW_RATE,
+    }
+    return np.stack([np.all(checks[k], axis=-1) for k in FLAG_NAMES], axis=-1)
 
 
 def is_comfortable(signals: dict[str, np.ndarray]) -> np.ndarray:
     """(N,) bool: every step within all six bounds (strict)."""
-    ok = np.all((signals["lon_accel"] > MIN_LON_ACCEL) & (signals["lon_accel"] < MAX_LON_ACCEL), axis=-1)
-    ok &= np.all(np.abs(signals["lat_accel"]) < MAX_LAT_ACCEL, axis=-1)
-    ok &= np.all(np.abs(signals["jerk"]) < MAX_JERK, axis=-1)
-    ok &= np.all(np.abs(signals["lon_jerk"]) < MAX_LON_JERK, axis=-1)
-    ok &= np.all(np.abs(signals["yaw_rate"]) < MAX_YAW_RATE, axis=-1)
-    ok &= np.all(np.abs(signals["yaw_accel"]) < MAX_YAW_ACCEL, axis=-1)
-    return ok
+    return comfort_flags(signals).all(axis=-1)
 
 
-def comfort(lon_accel: np.ndarray, lat_accel: np.ndarray, heading: np.ndarray) -> np.ndarray:
+def comfort(lon_accel: np.ndarray, lat_accel: np.ndarray | None, heading: np.ndarray) -> np.ndarray:
     """C per plan (1.0 / 0.0)."""
     return is_comfortable(comfort_signals(lon_accel, lat_accel, heading)).astype(np.float64)
 
 
 def past_kinematics(past_poses: np.ndarray, speed0: float, accel0: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Speed, acceleration and yaw rate of the 15 past states (t = -1.5 ... -0.1 s) from (16, 3) past poses."""
-    d = np.diff(past_poses, axis=0)  # (15, 3)
+    """Speed, acceleration and yaw rate at each of the 16 past poses (t = -1.5 ... 0 s, the last one the ego's own
+    speed and acceleration): speed = displacement to the next pose projected on the heading / 0.1 s, acceleration
+    = next speed minus this one / 0.1 s, yaw rate = heading change to the next pose / 0.1 s (0 at t = 0)."""
+    past_poses = np.asarray(past_poses, dtype=np.float64)
+    d = np.diff(past_poses, axis=0)
     h = past_poses[:-1, 2]
-    speed = (d[:, 0] * np.cos(h) + d[:, 1] * np.sin(h)) / DT
-    speeds_all = np.concatenate([speed, [speed0]])
-    accel = np.diff(speeds_all) / DT
-    yaw_rate = unwrap(past_poses[:, 2])
-    yaw_rate = np.diff(yaw_rate) / DT
+    speed = np.append((d[:, 0] * np.cos(h) + d[:, 1] * np.sin(h)) / DT, speed0)
+    accel = np.append(np.diff(speed) / DT, accel0)
+    yaw_rate = np.append(np.diff(unwrap(past_poses[:, 2])) / DT, 0.0)
     return speed, accel, yaw_rate
 
 
+def history_signals(past_poses: np.ndarray, speed0: float, accel0: float) -> tuple[np.ndarray, np.ndarray]:
+    """The longitudinal acceleration and heading of HC's 14 past states (t = -1.5 ... -0.2 s).
+
+    As NAVSIM: its 2 Hz ego states (rows 0, 5, 10, 15 of the past poses: -1.5, -1.0, -0.5, 0 s) interpolated
+    linearly at 0.1 s (heading along the shorter arc); t = -0.1 s is not sampled. Their yaw rate, yaw
+    acceleration and lateral acceleration are 0.
+    """
+    _, accel, _ = past_kinematics(past_poses, speed0, accel0)
+    knots = np.asarray(_KNOTS)
+    knot_t = knots * DT - 1.5
+    t = np.arange(N_HISTORY) * DT - 1.5
+    heading = unwrap(np.asarray(past_poses, dtype=np.float64)[knots, 2])
+    return np.interp(t, knot_t, accel[knots]), np.interp(t, knot_t, heading)
+
+
 def history_comfort(
-    past_lon: np.ndarray, past_lat: np.ndarray, past_heading: np.ndarray, lon: np.ndarray, lat: np.ndarray, heading: np.ndarray
-) -> np.ndarray:
-    """HC per plan: comfort of the (N, P) past signals followed by the (N, T) future ones."""
+    past_lon: np.ndarray, past_heading: np.ndarray, lon: np.ndarray, heading: np.ndarray, yaw_rate: np.ndarray,
+    yaw_accel: np.ndarray,
+) -> np.ndarray:  # fmt: skip
+    """HC per plan (1.0 / 0.0): C2 on the (N, 14) past signals followed by the (N, 41) tracked ones."""
     if past_lon.shape[-1] == 0:
         return np.ones(lon.shape[0])
-    return comfort(
+    zeros = np.zeros_like(past_lon)
+    sig = comfort_signals_v2(
         np.concatenate([past_lon, lon], axis=-1),
-        np.concatenate([past_lat, lat], axis=-1),
+        None,
         np.concatenate([past_heading, heading], axis=-1),
+        np.concatenate([zeros, yaw_rate], axis=-1),
+        np.concatenate([zeros, yaw_accel], axis=-1),
     )
+    return is_comfortable(sig).astype(np.float64)

@@ -1,10 +1,9 @@
-"""DAC, drivable area compliance (SCORING.md section 3).
+"""DAC, drivable area compliance (docs/scoring.md section 3).
 
-DAC is 0 if at any of the 41 steps any of the ego's 4 footprint corners lies outside every drivable
-polygon (road, intersection, car park), else 1. The scorer tests the corners against the union of the
-scene's drivable polygons (exact, see :class:`rtw_drive.scoring.geometry.GridMask`); a corner exactly on the
-boundary counts as outside (shapely ``contains``). The per-step flag "off the drivable area" is reused by
-NC and TTC.
+DAC is 0 if at any of the 41 steps one of the ego's 4 footprint corners is strictly inside no drivable
+polygon (road, intersection, car park), each polygon tested on its own: a point on a polygon's boundary is
+outside it, also where two polygons share that boundary (NAVSIM's per-polygon ``contains``). The per-step flag
+"off the drivable area" is reused by NC and TTC.
 """
 
 from __future__ import annotations

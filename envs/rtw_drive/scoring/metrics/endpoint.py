@@ -1,4 +1,4 @@
-"""d_E, endpoint distance (SCORING.md section 7): the input of the Walk reward.
+"""d_E, endpoint distance (docs/scoring.md section 7): the input of the Walk reward.
 
 d_E = |x_8 - x*_8| + |y_8 - y*_8|, the L1 distance between the raw plan's last waypoint (4.0 s) and the
 human trajectory's last waypoint, both in the ego frame at t = 0 (the plan's own frame, so that moving and

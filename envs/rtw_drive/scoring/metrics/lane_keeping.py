@@ -1,9 +1,8 @@
-"""LK, lane keeping (SCORING.md section 3).
+"""LK, lane keeping (docs/scoring.md section 3, EPDMS).
 
-LK is 0 if the ego centre (footprint box centre) is more than 0.5 m from the nearest lane centreline
-(any lane or connector of the scene) for 20 consecutive steps (2 s); steps in an intersection (centre in
-an intersection-type drivable area or a lane-connector polygon) neither count nor reset the counter.
-The scorer answers "within 0.5 m of a centreline" exactly (``shapely.dwithin``) behind a raster cull.
+LK is 0 if the ego box centre is more than 0.5 m from the route centreline (the line EP measures progress
+along) at 20 consecutive counted steps (2 s); steps with the centre strictly inside an intersection polygon
+neither count nor reset the counter.
 """
 
 from __future__ import annotations
@@ -15,7 +14,7 @@ MAX_STEPS = 20
 
 
 def lane_keeping(far: np.ndarray, in_intersection: np.ndarray, max_steps: int = MAX_STEPS) -> np.ndarray:
-    """LK per plan from (N, T) flags "centre more than 0.5 m from every centreline" and "in an intersection"."""
+    """LK per plan from (N, T) flags "centre more than 0.5 m from the route centreline" and "in an intersection"."""
     count = np.zeros(far.shape[0], dtype=np.int64)
     worst = np.zeros(far.shape[0], dtype=np.int64)
     for t in range(far.shape[1]):

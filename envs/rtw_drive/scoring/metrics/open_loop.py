@@ -1,4 +1,4 @@
-"""L2 and open-loop collision at 1, 2 and 3 s (SCORING.md section 6), two named conventions.
+"""L2 and open-loop collision at 1, 2 and 3 s (docs/scoring.md section 6), two named conventions.
 
 - ``"uniad"``: the value at that time (L2 error of the waypoint at t; collision flag at t).
 - ``"stp3"``: the mean over all waypoints up to t (0.5 s, 1.0 s, ..., t), as VAD and ST-P3 report.
