@@ -1,15 +1,20 @@
 """CommonRoad validation: human rows before and after an importer change, the failures that remain, map seams, and
-scoring throughput on real scenes beside generated ones.
+scoring throughput on real scenes beside generated ones, and how far each file's recorded headings are off its
+vehicles' direction of travel.
 
 Prints, per file of ../shared/data/commonroad (markdown tables):
 
+0. recorded headings against the direction of travel over moving vehicles (> 2 m/s): the absolute difference to
+   the direction of the raw displacement (central differences of the recorded positions), median and 95th
+   percentile, and the importer's own measure (rtw_drive.scenes.commonroad.headings.heading_stats: smoothed
+   positions, nearly straight paths; signed median = the bias) with what ``heading="auto"`` makes of it;
 1. queries (NAVSIM-style: 1.5 s of past and 4 s of future; and with ``min_past=0``) and the human's scores (NC DAC
    EP TTC C PDMS EPDMS, x 100: the logged future scored as a plan, i.e. tracked, as NAVSIM scores its human
    agent), from the strict queries where a file has any, else from ``min_past=0``: for the importer at git
    revision ``--before`` (default HEAD, loaded in a subprocess from ``git archive``) and for the imported one (the
-   working tree's), both scored by the imported scorer; plus DAC by this script's own per-polygon corner check
-   (each drivable polygon alone, a corner on a boundary is outside: SCORING.md section 3) on the same tracked
-   states, and how far the tracked human plan strays from the log;
+   working tree's) with each ``heading`` mode of ``--headings``, all scored by the imported scorer; plus DAC by
+   this script's own per-polygon corner check (each drivable polygon alone, a corner on a boundary is outside:
+   docs/scoring.md section 3) on the same tracked states, and how far the tracked human plan strays from the log;
 2. every query whose human fails NC, DAC or TTC, with its class: ``tracking`` (the logged trajectory scored
    without tracking passes: the LQR-tracked plan leaves the recorded path), ``dimensions`` (the logged trajectory
    fails with the Pacifica's box but the recorded vehicle's own box does not), ``data`` (the recorded vehicle's
@@ -18,18 +23,25 @@ Prints, per file of ../shared/data/commonroad (markdown tables):
 3. what the map building changed on each whole map (seams closed, area added, widest piece added or removed);
 4. scoring throughput (plans/s, warm caches) on all these real queries and as many generated navtest scenes.
 
+Failures, throughput and renders use the last mode of ``--headings``.
+
 With ``--figures`` it writes BEV renders (rtw_drive.render_bev) to docs/figures/: one query per file
-(``commonroad_<file>.png``) and the first query of each failure class per file and metric
+(``commonroad_<file>.png``), the first query of each failure class per file and metric
 (``commonroad_fail_<file>_<metric>_<class>.png``), with the tracked Pacifica (red), the Pacifica on the logged
-pose (dashed), the recorded vehicle's own box (green) and the offending corners or agent at the failing step.
+pose (dashed), the recorded vehicle's own box (green) and the offending corners or agent at the failing step, and,
+per file whose headings the last mode derives from the motion, the first query that fails before and passes after,
+tracked both ways (``commonroad_heading_<file>.png``).
 
 Run (one core, one BLAS thread)::
 
     OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 MKL_NUM_THREADS=1 taskset -c 0 \\
-        .venv/bin/python benchmarks/bench_commonroad.py --before HEAD --figures
+        .venv/bin/python benchmarks/bench_commonroad.py --before HEAD --scorer HEAD --figures
 
 ``--before`` names the commit whose importer is the "before" row (HEAD while a change is uncommitted; the commit
-before the change once it is committed).
+before the change once it is committed). ``--scorer REV`` scores with ``envs/rtw_drive`` as committed at REV and
+the working tree's importer (``envs/rtw_drive/scenes/commonroad``) on top of it (the script re-runs itself on such
+a copy), so that uncommitted work elsewhere in the package does not enter the figures; without it, everything is
+the working tree's.
 """
 
 from __future__ import annotations
@@ -37,6 +49,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -49,17 +62,20 @@ import rtw_drive
 import shapely
 from rtw_drive.scenes.commonroad import CommonRoadImportError, load_commonroad
 from rtw_drive.scenes.commonroad.drivable import MAP_TOLERANCE, closing_stats, lanelet_polygon
+from rtw_drive.scenes.commonroad.headings import HEADING_MODES, heading_stats, use_motion
 from rtw_drive.scenes.commonroad.map import _Map
-from rtw_drive.scenes.commonroad.reader import _read
+from rtw_drive.scenes.commonroad.queries import _VEHICLE_TYPES
+from rtw_drive.scenes.commonroad.reader import _read, _track, _xml_states
 from rtw_drive.scenes.scene import Scene
 from rtw_drive.scenes.vehicle import EGO_FRONT, EGO_REAR, EGO_WIDTH
-from rtw_drive.scoring import score_states
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_DATA = ROOT.parent / "shared" / "data" / "commonroad"
 COLUMNS = ("nc", "dac", "ep", "ttc", "comfort", "pdms", "epdms")
 EGO_LENGTH = EGO_FRONT + EGO_REAR
 CENTER_OFFSET = (EGO_FRONT - EGO_REAR) / 2.0
+#: set in the re-run of ``--scorer``: the revision whose envs/rtw_drive it runs on
+_OVERLAY = "RTW_BENCH_SCORER_REV"
 
 #: loads every file with the importer found first on sys.path (the ``--before`` revision) and dumps the scenes
 _DUMP = """
@@ -80,7 +96,7 @@ json.dump(out, open(sys.argv[2], "w"))
 
 
 # ---------------------------------------------------------------------------------------------------- loading
-def _load_after(files: list[Path]) -> dict[str, dict[str, list[Scene] | str]]:
+def _load_after(files: list[Path], heading: str) -> dict[str, dict[str, list[Scene] | str]]:
     out: dict[str, dict[str, list[Scene] | str]] = {}
     for f in files:
         out[str(f)] = {}
@@ -88,7 +104,7 @@ def _load_after(files: list[Path]) -> dict[str, dict[str, list[Scene] | str]]:
             try:
                 with warnings.catch_warnings():
                     warnings.simplefilter("ignore")
-                    out[str(f)][label] = load_commonroad(f, **kwargs)
+                    out[str(f)][label] = load_commonroad(f, heading=heading, **kwargs)
             except CommonRoadImportError as exc:
                 out[str(f)][label] = str(exc).split(": ", 1)[-1]
     return out
@@ -184,7 +200,7 @@ def _tracked(scene: Scene) -> np.ndarray:
 # ---------------------------------------------------------------------------------------------------- failures
 def _ttc_hit(scene: Scene, states: np.ndarray) -> tuple[int, int, float] | None:
     """(step, agent index, dt) of the first TTC projection of the Pacifica on ``states`` (41, >= 4: x, y, heading,
-    speed) that meets an agent box: SCORING.md's projection without its at-fault filters, to pick what to draw."""
+    speed) that meets an agent box: docs/scoring.md's projection without its at-fault filters, to pick what to draw."""
     boxes = [(a, _box(np.asarray(a.states)[:, :3], a.length, a.width, 0.0)) for a in scene.agents]
     for t in range(len(states)):
         for dt in (0.3, 0.6, 0.9):
@@ -209,7 +225,7 @@ def _drift(scene: Scene, tracked: np.ndarray) -> str:
     slip = slip[np.linalg.norm(move, axis=1) > 0.05]
     return (
         f"tracked path up to {np.linalg.norm(d, axis=1).max():.2f} m from the log ({lateral:.2f} m sideways); "
-        f"a0 {scene.ego.acceleration:+.1f} m/s^2, recorded heading minus travel direction "
+        f"a0 {scene.ego.acceleration:+.1f} m/s^2, heading minus travel direction "
         f"{slip.mean() if len(slip) else 0.0:+.1f} deg on average"
     )
 
@@ -301,6 +317,98 @@ def _render_failure(scene: Scene, metric: str, cls: str, step: int, draw: tuple,
     fig.savefig(out)
 
 
+# ---------------------------------------------------------------------------------------------------- headings
+def _vehicle_tracks(path: Path) -> list[tuple[np.ndarray, np.ndarray]]:
+    """(times, states) at the file's own time step of every vehicle of ``path``, as the importer reads them."""
+    scenario = _read(path)
+    cache: dict[str, object] = {}
+
+    def xml_states() -> object:
+        if "states" not in cache:
+            cache["states"] = _xml_states(path)
+        return cache["states"]
+
+    tracks = []
+    for ob in scenario.dynamic_obstacles:
+        if ob.obstacle_type.name in _VEHICLE_TYPES:
+            try:
+                tracks.append(_track(ob, float(scenario.dt), xml_states))
+            except CommonRoadImportError:
+                continue
+    return tracks
+
+
+def _raw_heading_error(tracks: list[tuple[np.ndarray, np.ndarray]], speed: float = 2.0) -> np.ndarray:
+    """Degrees: |recorded heading - direction of the displacement| (central differences of the recorded positions)
+    over the states of vehicles moving faster than ``speed``."""
+    out = []
+    for times, states in tracks:
+        if len(times) < 3:
+            continue
+        d = states[2:, :2] - states[:-2, :2]
+        moving = np.linalg.norm(d, axis=1) / (times[2:] - times[:-2]) > speed
+        error = np.angle(np.exp(1j * (states[1:-1, 2] - np.arctan2(d[:, 1], d[:, 0]))))
+        out.append(np.abs(error[moving]))
+    return np.degrees(np.concatenate(out)) if out else np.zeros(0)
+
+
+def _heading_table(files: list[Path]) -> None:
+    print("| file | moving states | \\|heading - displacement\\| median | p95 | importer: bias (signed median) | median | p95 "
+          "| states | vehicles | heading=\"auto\" |")  # fmt: skip
+    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---|")
+    for f in files:
+        tracks = _vehicle_tracks(f)
+        raw = _raw_heading_error(tracks)
+        st = heading_stats(tracks)
+        cells = [f"{len(raw)}", *(f"{np.percentile(raw, q):.3f}" if len(raw) else "-" for q in (50, 95))]
+        cells += [f"{st[k]:+.3f}" if k == "heading_bias_deg" else f"{st[k]:.3f}" if st[k] is not None else "-"
+                  for k in ("heading_bias_deg", "heading_error_deg", "heading_error_p95_deg")]  # fmt: skip
+        cells += [f"{st['heading_samples']}", f"{st['heading_vehicles']}", "motion" if use_motion("auto", st) else "recorded"]
+        print(f"| {f.stem} | " + " | ".join(cells) + " |")
+    print("\nDegrees. Raw: the recorded heading against the direction of the displacement between the neighbouring")
+    print("recorded positions, states faster than 2 m/s. Importer: against the direction of travel of the smoothed")
+    print('positions, states faster than 2 m/s on paths of curvature <= 0.002 1/m; heading="auto" takes the motion')
+    print("where |bias| > 0.25 deg on >= 50 states.")
+
+
+def _render_heading(before: Scene, after: Scene, step: int, m_before: dict, m_after: dict, out: Path) -> None:
+    """A close-up at ``step``: the Pacifica tracked on the plan with the recorded headings (red) and with the headings
+    the importer derived (blue), the Pacifica on the logged pose (dashed), each tracked path's rear axle."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+    from matplotlib.patches import Polygon as Patch
+
+    def uv(xy: np.ndarray) -> np.ndarray:
+        e = after.world_to_ego(np.asarray(xy, dtype=np.float64))
+        return np.stack([-e[..., 1], e[..., 0]], axis=-1)
+
+    tracked = {"recorded": _tracked(before), after.metadata["heading_source"]: _tracked(after)}
+    box = _pacifica(tracked["recorded"][:, :3])[step]
+    cx, cy = after.world_to_ego(box.mean(axis=0)[None])[0]
+    fig = Figure(figsize=(5.0, 5.4), dpi=110)
+    FigureCanvasAgg(fig)
+    ax = fig.add_axes((0, 0, 1, 0.92))
+    title = (f"{after.scene_id}, t = {step / 10:.1f} s: DAC {m_before['dac']:g} -> {m_after['dac']:g}, "
+             f"PDMS {m_before['pdms']:.2f} -> {m_after['pdms']:.2f}")  # fmt: skip
+    rtw_drive.render_bev(after, ax=ax, extent=(cx - 14.0, cx + 14.0, cy - 14.0, cy + 14.0), show_human=False, title=title)
+    ax.title.set_fontsize(8)
+    logged = _pacifica(after.human_states[:, :3])[step]
+    ax.add_patch(Patch(uv(logged), closed=True, fill=False, ec="black", ls="--", lw=1.2, zorder=20, label="Pacifica, logged"))
+    for (name, states), color in zip(tracked.items(), ("#d7191c", "#2b83ba"), strict=True):
+        label = f"tracked, {name} headings"
+        ax.add_patch(
+            Patch(uv(_pacifica(states[:, :3])[step]), closed=True, fill=False, ec=color, lw=1.6, zorder=21, label=label)
+        )
+        path = uv(states[: step + 1, :2])
+        ax.plot(path[:, 0], path[:, 1], color=color, lw=1.0, zorder=21)
+        bad = _corners_off(after, _pacifica(states[step : step + 1, :3]))[0]
+        if bad.any():
+            p = uv(_pacifica(states[step : step + 1, :3])[0][bad])
+            ax.plot(p[:, 0], p[:, 1], "x", color=color, ms=10, mew=2, zorder=22)
+    ax.legend(loc="lower right", fontsize=6, framealpha=0.85)
+    fig.savefig(out)
+
+
 # ---------------------------------------------------------------------------------------------------- throughput
 def _noisy_plans(scenes: list, g: int, rng: np.random.Generator) -> np.ndarray:
     """G plans per scene: the human plan plus lateral / longitudinal perturbations (a GRPO group's spread)."""
@@ -341,44 +449,57 @@ def _git(*args: str) -> str:
 
 
 # ---------------------------------------------------------------------------------------------------- main
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--data", default=os.environ.get("RTW_COMMONROAD", str(DEFAULT_DATA)))
-    parser.add_argument("--before", default="HEAD", help="git revision of the importer to compare with ('' for none)")
-    parser.add_argument("--group", type=int, default=8, help="plans per scene for the throughput figure")
-    parser.add_argument("--repeats", type=int, default=9)
-    parser.add_argument("--figures", action="store_true", help="write the renders to docs/figures/")
-    args = parser.parse_args(argv)
-    files = sorted(Path(args.data).glob("*.xml"))
-    if not files:
-        print(f"no CommonRoad files in {args.data}", file=sys.stderr)
-        return 1
-    cmd = "OMP_NUM_THREADS=1 taskset -c 0 .venv/bin/python " + " ".join(
-        ["benchmarks/bench_commonroad.py", *(argv or sys.argv[1:])]
-    )
-    print(f"# command: {cmd}")
-    if Path(rtw_drive.__file__).resolve().is_relative_to(ROOT):
-        dirty = " plus uncommitted changes" if _git("status", "--porcelain", "--", "envs/rtw_drive/scoring") else ""
-        scorer = _git("log", "-1", "--format=%h", "--", "envs/rtw_drive/scoring")
-        print(f"# scorer: envs/rtw_drive/scoring at commit {scorer}{dirty}")
-    else:
-        print(f"# scorer and importer: rtw_drive imported from {Path(rtw_drive.__file__).parent}, not from this checkout")
-    print(f"# importer: before = {args.before or '-'} ({_git('rev-parse', '--short', args.before) if args.before else '-'}), "
-          "after = the rtw_drive imported here\n")  # fmt: skip
-    t0 = time.perf_counter()
-    after = _load_after(files)
-    load_after = time.perf_counter() - t0
-    before = _load_before(files, args.before) if args.before else {}
+Rows = dict[str, tuple[list[Scene], dict[str, np.ndarray]]]
 
-    # 1. human rows
+
+def _passes(m: dict[str, np.ndarray], i: int) -> bool:
+    return min(m["nc"][i], m["dac"][i], m["ttc"][i]) >= 1.0
+
+
+def _rerun_on_committed_scorer(rev: str, argv: list[str]) -> int:
+    """Re-run this script on ``envs/rtw_drive`` as committed at ``rev`` with the working tree's importer on top."""
+    with tempfile.TemporaryDirectory() as tmp:
+        archive = subprocess.run(["git", "-C", str(ROOT), "archive", rev, "envs/rtw_drive"], check=True, capture_output=True)
+        subprocess.run(["tar", "-x", "-C", tmp], input=archive.stdout, check=True)
+        importer = Path(tmp) / "envs" / "rtw_drive" / "scenes" / "commonroad"
+        shutil.rmtree(importer)
+        shutil.copytree(ROOT / "envs" / "rtw_drive" / "scenes" / "commonroad", importer,
+                        ignore=shutil.ignore_patterns("__pycache__"))  # fmt: skip
+        env = dict(os.environ, PYTHONPATH=str(Path(tmp) / "envs"), **{_OVERLAY: rev})
+        return subprocess.run([sys.executable, __file__, *argv], env=env, check=False).returncode
+
+
+def _print_header(argv: list[str], before: str, modes: list[str]) -> None:
+    print("# command: OMP_NUM_THREADS=1 taskset -c 0 .venv/bin/python " + " ".join(["benchmarks/bench_commonroad.py", *argv]))
+    here = Path(rtw_drive.__file__).parent
+    scoring, importer = "envs/rtw_drive/scoring", "envs/rtw_drive/scenes/commonroad"
+    if os.environ.get(_OVERLAY) is not None:
+        rev = os.environ[_OVERLAY]
+        changed = _git("log", "-1", "--format=%h", rev, "--", scoring)
+        print(f"# scorer: envs/rtw_drive as committed at {rev} ({_git('rev-parse', '--short', rev)}; {scoring} last "
+              f"changed in {changed}), copied to {here}")  # fmt: skip
+    elif here.resolve().is_relative_to(ROOT):
+        dirty = " plus uncommitted changes" if _git("status", "--porcelain", "--", scoring) else ""
+        print(f"# scorer: {scoring} at commit {_git('log', '-1', '--format=%h', '--', scoring)}{dirty}")
+    else:
+        print(f"# scorer and importer: rtw_drive imported from {here}, not from this checkout")
+    dirty = " plus uncommitted changes" if _git("status", "--porcelain", "--", importer) else ""
+    print(f"# importer: before = {before or '-'} ({_git('rev-parse', '--short', before) if before else '-'}), after = "
+          f"the working tree's {importer} (commit {_git('log', '-1', '--format=%h', '--', importer)}{dirty}), "
+          f"heading = {', '.join(modes)}\n")  # fmt: skip
+
+
+def _human_rows(files: list[Path], before: dict, after: dict, modes: list[str]) -> tuple[Rows, Rows]:
+    """Print the human rows; return those of the before importer and of the last heading mode."""
     header = "| file | importer | queries (1.5 s past) | queries (min_past=0) | " + " | ".join(c.upper() for c in COLUMNS)
     header += " | DAC own check | tracking dev. m |"
     print(header)
     print("|" + "---|" * (header.count("|") - 1))
-    real: list[Scene] = []
-    rows: dict[str, tuple[list[Scene], dict[str, np.ndarray]]] = {}
+    rows: Rows = {}
+    before_rows: Rows = {}
     for f in files:
-        for label, loaded in (("before", before.get(str(f))), ("after", after[str(f)])):
+        variants = [("before", before.get(str(f)))] + [(f"after, heading={mode}", after[mode][str(f)]) for mode in modes]
+        for label, loaded in variants:
             if loaded is None:
                 continue
             scored = _scored(loaded)
@@ -394,21 +515,27 @@ def main(argv: list[str] | None = None) -> int:
             ]
             off = [_corners_off(s, _pacifica(t[:, :3])).any() for t, s in zip(tracked, scored, strict=True)]
             own = f"{100 * (1.0 - np.mean(off)):.1f}"
-            if label == "after":
+            if label == "before":
+                before_rows[f.stem] = (scored, m)
+            elif label == f"after, heading={modes[-1]}":
                 rows[f.stem] = (scored, m)
-                real += scored
             cells = " | ".join(f"{100 * m[c].mean():.1f}" for c in COLUMNS)
             print(f"| {f.stem} | {label} | {n} | {cells} | {own} | {np.mean(dev):.2f} (p90 {np.percentile(dev, 90):.2f}) |")
-    print("\nHuman rows: strict queries (1.5 s of past) where a file has any, else min_past=0; both importers scored by")
+    print("\nHuman rows: strict queries (1.5 s of past) where a file has any, else min_past=0; all importers scored by")
     print("the scorer named above. DAC own check: the per-polygon corner rule applied here to the same tracked states.")
     print("Tracking dev.: mean (and 90th percentile) over the queries of the largest distance between the tracked human")
     print("plan and the logged trajectory (rear axle), m.")
+    return before_rows, rows
 
-    # 2. failures
+
+def _failures(rows: Rows) -> dict[tuple[str, str, str], tuple]:
+    """Print every human failure of NC, DAC or TTC with its class; return the first of each (file, metric, class)."""
+    from rtw_drive.scoring import score_states
+
     print("\n| file | query | metric | class | evidence |\n|---|---|---|---|---|")
     examples: dict[tuple[str, str, str], tuple] = {}
     for stem, (scored, m) in rows.items():
-        fails = [i for i in range(len(scored)) if min(m["nc"][i], m["dac"][i], m["ttc"][i]) < 1.0]
+        fails = [i for i in range(len(scored)) if not _passes(m, i)]
         if not fails:
             continue
         logged = score_states([scored[i] for i in fails], np.stack([scored[i].human_states for i in fails]),
@@ -423,8 +550,32 @@ def main(argv: list[str] | None = None) -> int:
                     f"| {stem} | {scene.scene_id.split('/', 1)[1]} | {metric.upper()} {m[metric][i]:g} | {cls} | {evidence} |"
                 )
                 examples.setdefault((stem, metric, cls), (scene, step, draw, tracked, {k: float(v[i]) for k, v in m.items()}))
+    return examples
 
-    # 3. map seams
+
+def _fixed_by_headings(before_rows: Rows, rows: Rows) -> dict[str, tuple]:
+    """Per file whose headings come from the motion: the first query that fails before and passes after."""
+    fixed: dict[str, tuple] = {}
+    for stem, (scored, m) in rows.items():
+        if stem not in before_rows or scored[0].metadata.get("heading_source") != "motion":
+            continue
+        old, mb = before_rows[stem]
+        by_id = {s.scene_id: i for i, s in enumerate(old)}
+        for i, scene in enumerate(scored):
+            b = by_id.get(scene.scene_id)
+            if b is None or _passes(mb, b) or not _passes(m, i):
+                continue
+            off = _corners_off(old[b], _pacifica(_tracked(old[b])[:, :3])).any(axis=1)
+            step = int(np.argmax(off)) if off.any() else len(off) - 1
+            print(f"\n{stem} {scene.scene_id.split('/', 1)[1]}: fails before (NC {mb['nc'][b]:g} DAC {mb['dac'][b]:g} "
+                  f"TTC {mb['ttc'][b]:g}), passes after with headings from the motion")  # fmt: skip
+            scores = ({k: float(v[b]) for k, v in mb.items()}, {k: float(v[i]) for k, v in m.items()})
+            fixed[stem] = (old[b], scene, step, *scores)
+            break
+    return fixed
+
+
+def _map_table(files: list[Path]) -> None:
     print(f"\nMap building at map_tolerance = {MAP_TOLERANCE} m, whole maps (lanelets as given -> drivable pieces):\n")
     print("| file | lanelets | pieces | holes | area m^2 | added m^2 | widest added | widest removed |")
     print("|---|---:|---|---|---:|---:|---:|---:|")
@@ -438,31 +589,71 @@ def main(argv: list[str] | None = None) -> int:
               f"{st['holes']:.0f} | {st['raw_area']:,.0f} | {st['added_area']:.3f} | {100 * st['max_added_width']:.1f} cm | "
               f"{100 * st['max_removed_width']:.1f} cm |")  # fmt: skip
 
-    # 4. throughput
+
+def _throughput_report(real: list[Scene], group: int, repeats: int, load_after: float) -> None:
     generated = rtw_drive.make_scenes("navtest", rtw_drive.suite_seeds("navtest")[: len(real)])
-    tp = _throughput(real, generated, args.group, args.repeats, 0)
-    print(f"\nLoading (all files, both min_past settings): {load_after:.1f} s")
-    print(f"Scoring throughput, {len(real)} scenes x {args.group} plans, median of {args.repeats} alternating repeats (warm):")
+    tp = _throughput(real, generated, group, repeats, 0)
+    print(f"\nLoading (all files, both min_past settings, one heading mode): {load_after:.1f} s")
+    print(f"Scoring throughput, {len(real)} scenes x {group} plans, median of {repeats} alternating repeats (warm):")
     real_first, gen_first = tp["real_first"], tp["generated_first"]
     print(f"  CommonRoad scenes: {tp['real']:,.0f} plans/s (first call: {real_first:.2f} s, caches built by the human rows)")
     print(f"  generated navtest: {tp['generated']:,.0f} plans/s (first call incl. per-scene caches: {gen_first:.2f} s)")
     print(f"  ratio real / generated: {tp['ratio']:.2f}")
 
-    if args.figures:
-        from PIL import Image
 
-        figs = ROOT / "docs" / "figures"
-        figs.mkdir(parents=True, exist_ok=True)
-        for stem, (scored, m) in rows.items():
-            k = len(scored) // 2
-            scene = scored[k]
-            img = rtw_drive.render_bev(scene, human_score={c: float(v[k]) for c, v in m.items()},
-                                       extent=(-40.0, 80.0, -60.0, 60.0), title=scene.scene_id)  # fmt: skip
-            Image.fromarray(img).save(figs / f"commonroad_{stem}.png")
-        for (stem, metric, cls), (scene, step, draw, tracked, mm) in examples.items():
-            out = figs / f"commonroad_fail_{stem}_{metric}_{cls}.png"
-            _render_failure(scene, metric, cls, step, draw, tracked, mm, out)
-        print(f"\nwrote {len(rows) + len(examples)} figures to {figs}")
+def _figures(rows: Rows, examples: dict, fixed: dict) -> None:
+    from PIL import Image
+
+    figs = ROOT / "docs" / "figures"
+    figs.mkdir(parents=True, exist_ok=True)
+    for stem, (scored, m) in rows.items():
+        k = len(scored) // 2
+        scene = scored[k]
+        img = rtw_drive.render_bev(scene, human_score={c: float(v[k]) for c, v in m.items()},
+                                   extent=(-40.0, 80.0, -60.0, 60.0), title=scene.scene_id)  # fmt: skip
+        Image.fromarray(img).save(figs / f"commonroad_{stem}.png")
+    for (stem, metric, cls), (scene, step, draw, tracked, mm) in examples.items():
+        _render_failure(scene, metric, cls, step, draw, tracked, mm, figs / f"commonroad_fail_{stem}_{metric}_{cls}.png")
+    for stem, (old, new, step, mb, ma) in fixed.items():
+        _render_heading(old, new, step, mb, ma, figs / f"commonroad_heading_{stem}.png")
+    print(f"\nwrote {len(rows) + len(examples) + len(fixed)} figures to {figs}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--data", default=os.environ.get("RTW_COMMONROAD", str(DEFAULT_DATA)))
+    parser.add_argument("--before", default="HEAD", help="git revision of the importer to compare with ('' for none)")
+    parser.add_argument("--scorer", default="", help="git revision whose envs/rtw_drive scores (working tree importer on top)")
+    parser.add_argument("--headings", default="auto", help="comma-separated heading= modes of the 'after' rows (last: main)")
+    parser.add_argument("--group", type=int, default=8, help="plans per scene for the throughput figure")
+    parser.add_argument("--repeats", type=int, default=9)
+    parser.add_argument("--figures", action="store_true", help="write the renders to docs/figures/")
+    argv = sys.argv[1:] if argv is None else list(argv)
+    args = parser.parse_args(argv)
+    modes = [m.strip() for m in args.headings.split(",") if m.strip()]
+    if not modes or any(m not in HEADING_MODES for m in modes):
+        parser.error(f"--headings: comma-separated values among {list(HEADING_MODES)}, got {args.headings!r}")
+    if args.scorer and os.environ.get(_OVERLAY) is None:
+        return _rerun_on_committed_scorer(args.scorer, argv)
+    files = sorted(Path(args.data).glob("*.xml"))
+    if not files:
+        print(f"no CommonRoad files in {args.data}", file=sys.stderr)
+        return 1
+    _print_header(argv, args.before, modes)
+    _heading_table(files)  # 0. recorded headings against the direction of travel
+    print()
+    t0 = time.perf_counter()
+    after = {mode: _load_after(files, mode) for mode in modes}
+    load_after = (time.perf_counter() - t0) / len(modes)
+    before = _load_before(files, args.before) if args.before else {}
+    before_rows, rows = _human_rows(files, before, after, modes)  # 1. human rows
+    print(f"\nHuman failures (after, heading={modes[-1]}):")
+    examples = _failures(rows)  # 2. failures
+    fixed = _fixed_by_headings(before_rows, rows)
+    _map_table(files)  # 3. map seams
+    _throughput_report([s for scored, _ in rows.values() for s in scored], args.group, args.repeats, load_after)  # 4.
+    if args.figures:
+        _figures(rows, examples, fixed)
     return 0
 
 

@@ -21,6 +21,7 @@ import shapely
 from conftest import SHARED_DATA
 from rtw_drive.scenes.commonroad import CommonRoadImportError, load_commonroad
 from rtw_drive.scenes.commonroad.drivable import MAP_TOLERANCE, closing_stats, drivable_pieces, lanelet_polygon
+from rtw_drive.scenes.commonroad.headings import motion_headings
 from rtw_drive.scenes.commonroad.reader import _read
 from rtw_drive.scenes.scene import N_PAST, N_STATES, Scene
 from rtw_drive.scenes.vehicle import EGO_FRONT, EGO_REAR, EGO_WIDTH
@@ -38,7 +39,7 @@ shared = pytest.mark.skipif(not os.path.isdir(CR_DIR), reason=f"shared CommonRoa
 
 # ---------------------------------------------------------------------------------------------------- helpers
 def pacifica_corners(poses: np.ndarray) -> np.ndarray:
-    """(T, 4, 2) corners of the scorer's ego (SCORING.md section 1) at rear-axle poses (T, 3)."""
+    """(T, 4, 2) corners of the scorer's ego (docs/scoring.md section 1) at rear-axle poses (T, 3)."""
     x, y, h = (np.asarray(poses, dtype=np.float64)[:, k : k + 1] for k in range(3))
     lon = np.array([EGO_FRONT, EGO_FRONT, -EGO_REAR, -EGO_REAR])
     lat = np.array([1.0, -1.0, -1.0, 1.0]) * EGO_WIDTH / 2.0
@@ -366,6 +367,136 @@ def test_broken_time_step_check_options(tmp_path: Path) -> None:
     assert len(folder) == 7
 
 
+# ---------------------------------------------------------------------------------------------------- recorded headings
+def _smootherstep(u: np.ndarray) -> np.ndarray:
+    """0 -> 1 with continuous velocity and acceleration (a lane change's lateral profile)."""
+    u = np.clip(u, 0.0, 1.0)
+    return u**3 * (10.0 - 15.0 * u + 6.0 * u * u)
+
+
+def heading_scenario(tmp_path: Path, bias_deg: float, noise_deg: float = 0.0) -> tuple[Path, dict[int, np.ndarray]]:
+    """Three 3.75 m lanes 800 m long (rotated off the axes); car 100 (the ego) drives at 27 m/s and changes lane to
+    the left between 5 and 9 s, car 101 follows its lane 30 m ahead at 25 m/s. Positions are exact; every recorded
+    heading is the true direction of travel plus ``bias_deg`` (plus zero-mean noise of ``noise_deg``). Returns the
+    file and each car's true direction of travel (rad) at 10 Hz from 0 s."""
+    x = np.arange(0.0, 801.0, 10.0)
+    lanelets = [
+        {"id": k + 1, "left": _line(x, 3.75 * (k + 1)), "right": _line(x, 3.75 * k),
+         **({"adj_left": k + 2} if k < 2 else {}), **({"adj_right": k} if k > 0 else {})}
+        for k in range(3)
+    ]  # fmt: skip
+    t = np.arange(151) * 0.1
+    rng = np.random.default_rng(0)
+    cars, truth = [], {}
+    for oid, (x0, v, y0, dy) in {100: (10.0, 27.0, 5.625, 3.75), 101: (40.0, 25.0, 1.875, 0.0)}.items():
+        u = (t - 5.0) / 4.0
+        local = np.stack([x0 + v * t, y0 + dy * _smootherstep(u)], axis=-1)
+        slope = dy * np.where((u > 0) & (u < 1), 30.0 * u**2 * (1.0 - u) ** 2, 0.0) / 4.0  # dy/dt
+        direction = np.arctan2(slope, np.full_like(t, v)) + _ROT
+        truth[oid] = direction
+        recorded = direction + np.radians(bias_deg) + np.radians(noise_deg) * rng.standard_normal(len(t))
+        cars.append({"id": oid, "xy": _world(local), "heading": recorded, "speed": np.hypot(slope, v)})
+    return write_scenario(tmp_path / f"heading_bias_{bias_deg:g}.xml", lanelets, cars), truth
+
+
+def box_centre(scene: Scene) -> np.ndarray:
+    """(41, 2) the recorded box centre of the ego: 1.461 m ahead of the human rear-axle poses along their heading."""
+    h = scene.human_states[:, 2]
+    return scene.human_states[:, :2] + (EGO_FRONT - EGO_REAR) / 2.0 * np.stack([np.cos(h), np.sin(h)], axis=1)
+
+
+def _heading_error_deg(scene: Scene, truth: np.ndarray) -> np.ndarray:
+    """Degrees: the ego's human headings (rear axle poses share the box's heading) minus the true direction."""
+    k = round(scene.metadata["t0"] / 0.1) + np.arange(N_STATES)
+    return np.degrees(np.angle(np.exp(1j * (scene.human_states[:, 2] - truth[k]))))
+
+
+def test_heading_bias_is_corrected_by_motion_and_auto(tmp_path: Path) -> None:
+    path, truth = heading_scenario(tmp_path, bias_deg=1.0)
+    loaded = {mode: load_commonroad(path, heading=mode) for mode in ("recorded", "motion", "auto")}
+    assert [len(v) for v in loaded.values()] == [20, 20, 20]  # both cars, 10 queries each
+    for mode, scenes in loaded.items():
+        for scene in scenes:
+            assert scene.metadata["heading_bias_deg"] == pytest.approx(1.0, abs=0.01)  # measured the same in every mode
+            assert scene.metadata["heading_error_p95_deg"] == pytest.approx(1.0, abs=0.06)  # lane change: smoothing
+            ego = scene.metadata["ego_obstacle_id"]
+            err = _heading_error_deg(scene, truth[ego])
+            agent = next(a for a in scene.agents if a.id in truth)
+            k = round(scene.metadata["t0"] / 0.1) + np.arange(N_STATES)
+            agent_err = np.degrees(np.angle(np.exp(1j * (agent.states[:, 2] - truth[agent.id][k]))))[agent.valid]
+            if mode == "recorded":  # left alone: the file's headings, 1 degree off
+                assert scene.metadata["heading_source"] == "recorded"
+                np.testing.assert_allclose(err, 1.0, atol=1e-6)
+                np.testing.assert_allclose(agent_err, 1.0, atol=1e-6)
+            else:  # ego and agents: the direction of travel (smoothed over 1 s: within 0.15 degrees in the lane change)
+                assert scene.metadata["heading_source"] == "motion"
+                assert np.abs(err).max() < 0.15, (mode, scene.scene_id)
+                assert np.abs(agent_err).max() < 0.15
+    # positions and speeds are the recording's in every mode; the rear axle sits behind the box centre along the heading
+    rec, mot = loaded["recorded"][0], loaded["auto"][0]
+    np.testing.assert_allclose(box_centre(rec), box_centre(mot), atol=1e-6)
+    np.testing.assert_allclose(rec.human_states[:, 3], mot.human_states[:, 3])
+    assert loaded["auto"][0].to_dict() == loaded["motion"][0].to_dict()
+
+
+@pytest.mark.parametrize(("bias_deg", "source"), [(0.0, "recorded"), (0.15, "recorded"), (0.5, "motion"), (-1.0, "motion")])
+def test_auto_decides_from_the_measured_bias(tmp_path: Path, bias_deg: float, source: str) -> None:
+    """Headings off by up to the 0.25 degree threshold (noise of 0.5 degree on top) are kept, larger biases either way
+    are corrected; under "auto" a file it keeps loads exactly as under "recorded"."""
+    path, _ = heading_scenario(tmp_path, bias_deg=bias_deg, noise_deg=0.5)
+    auto = load_commonroad(path, heading="auto")
+    assert {s.metadata["heading_source"] for s in auto} == {source}
+    assert auto[0].metadata["heading_bias_deg"] == pytest.approx(bias_deg, abs=0.1)
+    if source == "recorded":
+        assert [s.to_dict() for s in auto] == [s.to_dict() for s in load_commonroad(path, heading="recorded")]
+
+
+def test_motion_headings_keep_the_recorded_heading_when_slow() -> None:
+    """Standing: the recorded heading; moving: the direction of travel; continuous in between; backwards: still facing
+    the way the car faces; irregular time steps: the same."""
+    t = np.arange(0.0, 12.0, 0.1)
+    v = np.clip(t - 4.0, 0.0, 6.0)  # stands 4 s, accelerates at 1 m/s^2 to 6 m/s
+    s = np.cumsum(v) * 0.1
+    direction = 0.4
+    recorded = direction + np.radians(5.0)
+    states = np.column_stack([s * np.cos(direction), s * np.sin(direction), np.full_like(t, recorded), v])
+    h = motion_headings(t, states)
+    assert np.all(h[t < 4.5] == recorded)  # standing or slower than 1 m/s
+    np.testing.assert_allclose(h[t > 7.5], direction, atol=1e-9)  # faster than 3 m/s
+    assert np.all(np.diff(h) <= 1e-12) and np.abs(np.diff(h)).max() < np.radians(5.0) / 5  # monotone, no jump
+    backwards = states.copy()
+    backwards[:, :2] *= -1.0  # the same car moving in reverse: it keeps facing the same way
+    np.testing.assert_allclose(motion_headings(t, backwards)[t > 7.5], direction, atol=1e-9)
+    keep = np.ones(len(t), dtype=bool)
+    keep[[50, 51, 80, 95]] = False  # missing samples
+    np.testing.assert_allclose(motion_headings(t[keep], states[keep])[t[keep] > 7.5], direction, atol=1e-9)
+    one = states[:1]
+    assert motion_headings(t[:1], one) == pytest.approx(recorded)
+
+
+def test_a9_headings_come_from_the_motion(a9: list[Scene]) -> None:
+    """The shipped A9 file's recorded headings are 0.6 to 0.9 degrees off every car's direction of travel, all the
+    same way: "auto" (the default) takes the motion, so that the tracked human stays on its recorded path."""
+    recorded = load_commonroad(A9, heading="recorded")
+    for scene, rec in zip(a9, recorded, strict=True):
+        assert scene.metadata["heading_source"] == "motion" and rec.metadata["heading_source"] == "recorded"
+        assert 0.6 < scene.metadata["heading_bias_deg"] == rec.metadata["heading_bias_deg"] < 0.9
+        off = []  # median over the query of heading minus the direction of the box centre's displacement
+        for s in (scene, rec):
+            move = np.diff(box_centre(s), axis=0)
+            mid = 0.5 * (s.human_states[1:, 2] + s.human_states[:-1, 2])
+            off.append(np.median(np.degrees(np.angle(np.exp(1j * (mid - np.arctan2(move[:, 1], move[:, 0])))))))
+        assert abs(off[0]) < 0.1 and off[1] > 0.4, scene.scene_id
+    metrics = rtw_drive.score(a9, np.stack([s.human_plan for s in a9])[:, None])
+    assert metrics["dac"].min() == 1.0 and metrics["nc"].min() == 1.0
+
+
+def test_heading_option_is_validated() -> None:
+    for bad in ("Motion", "yes", None, 1):
+        with pytest.raises(ValueError, match=r"heading must be one of \['recorded', 'motion', 'auto'\]"):
+            load_commonroad(A9, heading=bad)
+
+
 # ---------------------------------------------------------------------------------------------------- bad input
 def test_malformed_file_is_named(tmp_path: Path) -> None:
     bad = tmp_path / "broken.xml"
@@ -467,3 +598,16 @@ def test_shared_maps_have_no_seams(name: str) -> None:
     assert all(shapely.maximum_inscribed_circle(shapely.Polygon(h), 1e-3).length > MAP_TOLERANCE
                for p in pieces for h in p.interiors)  # fmt: skip
     assert stats["parts"] == 1
+
+
+@shared
+@pytest.mark.parametrize("name", ["USA_US101-4_1_T-1", "USA_Peach-4_8_T-1", "USA_Lanker-1_1_T-1"])
+def test_auto_keeps_crab_free_recordings(name: str) -> None:
+    """The NGSIM recordings' headings agree with their positions' direction of travel (median bias 0.002 degrees or
+    less): "auto" loads them exactly as "recorded"."""
+    path = os.path.join(CR_DIR, f"{name}.xml")
+    auto = load_commonroad(path, min_past=0.0, heading="auto")
+    recorded = load_commonroad(path, min_past=0.0, heading="recorded")
+    assert {s.metadata["heading_source"] for s in auto} == {"recorded"}
+    assert abs(auto[0].metadata["heading_bias_deg"]) < 0.01
+    assert [s.to_dict() for s in auto] == [s.to_dict() for s in recorded]

@@ -10,7 +10,7 @@ Choices (documented in docs/commonroad.md):
 
 - ``t0`` stride: 1.0 s by default (``stride=1.0``). Consecutive queries of one ego then overlap by 3 s of their
   4 s horizon: denser strides add near-duplicates rather than information, sparser ones waste short recordings.
-- Ego geometry: the scorer's ego is the Pacifica of SCORING.md section 1 whatever the recorded vehicle's size;
+- Ego geometry: the scorer's ego is the Pacifica of docs/scoring.md section 1 whatever the recorded vehicle's size;
   its rear axle is placed so that the Pacifica's box centre is the recorded box centre.
 - Resampling: every track is linearly interpolated to 10 Hz on the query's clock (heading unwrapped first);
   files at dt = 0.2 s thus give exact states every other step. Outside its recorded interval an agent is
@@ -26,6 +26,10 @@ Choices (documented in docs/commonroad.md):
   incoming, formerly ``successors_*``). A traffic light referenced by an incoming lanelet controls the connectors
   that lanelet leads into (or the lanelet itself where it leads into none); its cycle is sampled at 10 Hz.
 - Speed limits come from ``MAX_SPEED`` traffic signs on the lanelet (m/s); None elsewhere.
+- Headings (``heading="auto"``): where a file's recorded headings are off its vehicles' direction of travel by more
+  than 0.25 degrees on median (a defect of the data, e.g. 0.73 degrees on the A9 file), the headings of the ego and
+  of every obstacle are the direction of travel of the smoothed recorded positions while moving, the recorded ones
+  when slow (:mod:`~rtw_drive.scenes.commonroad.headings`); files whose headings agree are loaded as recorded.
 - Ego state at ``t0``: recorded speed; acceleration and yaw rate from least-squares lines through the recorded
   speed and heading over ``t0 +- 0.5 s`` (a one-step difference of noisy 10 Hz recordings is mostly noise).
 
@@ -38,6 +42,8 @@ Modules:
 
 - :mod:`~rtw_drive.scenes.commonroad.reader`: reading a file, obstacle sizes and tracks, resampling to 10 Hz, the
   time-step check;
+- :mod:`~rtw_drive.scenes.commonroad.headings`: recorded headings against the direction of travel, headings from the
+  motion;
 - :mod:`~rtw_drive.scenes.commonroad.drivable`: lane and drivable polygons without seams (snapping, closing);
 - :mod:`~rtw_drive.scenes.commonroad.map`: the lanelet network as lanes and polygons;
 - :mod:`~rtw_drive.scenes.commonroad.route`: the route the logged ego path follows, and its command;

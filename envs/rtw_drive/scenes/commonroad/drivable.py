@@ -3,7 +3,7 @@
 Real lanelet maps rarely join exactly: neighbouring lanelets are digitised separately, so their shared boundaries
 miss each other by millimetres to centimetres, leaving hairline gaps (a corner there is in no polygon) and slivers
 (overlaps, or holes in the union) side by side, end to end, at splits and at merges. NAVSIM's drivable-area test
-takes every polygon on its own and a point on a polygon's boundary as outside it (SCORING.md section 3), so such
+takes every polygon on its own and a point on a polygon's boundary as outside it (docs/scoring.md section 3), so such
 seams put a car that drives on the road "off road". Two steps, both within ``tolerance`` (:data:`MAP_TOLERANCE`,
 5 cm), remove them:
 

@@ -13,6 +13,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from rtw_drive.scenes.commonroad.drivable import MAP_TOLERANCE, check_tolerance
+from rtw_drive.scenes.commonroad.headings import check_heading, heading_stats, motion_headings, use_motion
 from rtw_drive.scenes.commonroad.map import _Map, _wrap
 from rtw_drive.scenes.commonroad.reader import (
     TIME_STEP_CHECKS,
@@ -76,6 +77,7 @@ def _file_queries(
     max_queries: int | None,
     check_time_step_mode: str = "raise",
     map_tolerance: float = MAP_TOLERANCE,
+    heading: str = "auto",
 ) -> list[Scene]:
     scenario = _read(path)
     dt = float(scenario.dt)
@@ -98,6 +100,17 @@ def _file_queries(
         obstacles.append((ob, length, width, times, states))
     moving = [(o[3], o[4]) for o in obstacles if o[0].obstacle_type.name in _VEHICLE_TYPES]
     ratio = _check_time_step(path, dt, moving, check_time_step_mode)
+    # recorded headings against the direction of travel of the recorded positions (rtw_drive.scenes.commonroad.headings)
+    stats = heading_stats(moving)
+    from_motion = use_motion(heading, stats)
+    if from_motion:
+        for k, (ob, length, width, times, states) in enumerate(obstacles):
+            states = states.copy()
+            states[:, 2] = motion_headings(times, states)
+            obstacles[k] = (ob, length, width, times, states)
+    heading_meta: dict[str, Any] = {"heading_source": "motion" if from_motion else "recorded"}
+    for key in ("heading_bias_deg", "heading_error_deg", "heading_error_p95_deg"):
+        heading_meta[key] = None if stats[key] is None else round(float(stats[key]), 4)
     candidates = [o for o in obstacles if o[0].obstacle_type.name in _EGO_TYPES and len(o[3]) > 1]
     if not candidates:
         raise CommonRoadImportError(f"{path}: no usable vehicle (no car, truck or bus with a recorded trajectory)")
@@ -120,6 +133,7 @@ def _file_queries(
                 # the recorded vehicle's own size (the scorer's ego is the Pacifica whatever it is)
                 scene.metadata["ego_length"], scene.metadata["ego_width"] = float(length), float(width)
                 scene.metadata["time_step_ratio"] = round(ratio, 4) if np.isfinite(ratio) else None
+                scene.metadata.update(heading_meta)
                 scenes.append(scene)
             if max_queries is not None and len(scenes) >= max_queries:
                 return scenes
@@ -294,6 +308,7 @@ def load_commonroad(
     max_queries_per_file: int | None = None,
     check_time_step: str = "raise",
     map_tolerance: float = MAP_TOLERANCE,
+    heading: str = "auto",
 ) -> list[Scene]:
     """Load CommonRoad scenario files as NAVSIM-style queries (the choices: :mod:`rtw_drive.scenes.commonroad`).
 
@@ -311,6 +326,14 @@ def load_commonroad(
     :param map_tolerance: metres (default 5 cm): neighbouring lanelet boundaries closer than this are snapped
         together and seams narrower than this closed, so that lane and drivable polygons join without gaps or
         slivers (:mod:`rtw_drive.scenes.commonroad.drivable`); 0 keeps the lanelets as given
+    :param heading: where the headings of the ego and the obstacles come from (:mod:`rtw_drive.scenes.commonroad.headings`):
+        "recorded" (the file's orientations), "motion" (the direction of travel of the smoothed recorded positions
+        where the vehicle moves at more than 3 m/s, the recorded orientation below 1 m/s, blended in between) or
+        "auto" (default: "motion" for a file whose recorded headings are off the direction of travel by more than
+        0.25 degrees on median over its moving vehicles on nearly straight paths, "recorded" otherwise). The
+        measured disagreement is in ``metadata["heading_bias_deg"]`` (signed median), ``["heading_error_deg"]`` and
+        ``["heading_error_p95_deg"]`` (median and 95th percentile of its absolute value), the choice in
+        ``metadata["heading_source"]``
     :return: the scenes, file by file, ego by ego, in time order
     :raises CommonRoadImportError: for a single file that is malformed, fails the time-step check or has no usable
         vehicle, or when no file of several yields a scene (each skipped file is reported with a warning)
@@ -324,13 +347,14 @@ def load_commonroad(
     if check_time_step not in TIME_STEP_CHECKS:
         raise ValueError(f"check_time_step must be one of {list(TIME_STEP_CHECKS)}, got {check_time_step!r}")
     map_tolerance = check_tolerance(map_tolerance)
+    heading = check_heading(heading)
     files, many = _expand(paths_or_dir)
     scenes: list[Scene] = []
     errors = []
     for f in files:
         try:
             scenes += _file_queries(
-                f, min_past, future, stride, crop_radius, max_queries_per_file, check_time_step, map_tolerance
+                f, min_past, future, stride, crop_radius, max_queries_per_file, check_time_step, map_tolerance, heading
             )
         except CommonRoadImportError as exc:
             if not many:
