@@ -7,6 +7,11 @@ plans (every disagreeing plan is named in the message, with the agreement in per
 
 EP, PDMS and EPDMS depend on the reference trajectory of PDM-Closed (:mod:`rtw_drive.scoring.pdm_closed`,
 docs/scoring.md section 4); the sub-scores do not.
+
+The fixtures were made by handing NAVSIM exactly ``scene.route_lane_ids`` as its on-route lanes, so the
+comparisons score with ``route_lanes="listed"``. The default, ``"roadblocks"`` (NAVSIM's own rule on its maps:
+the lanes beside the route running the same way count too), is checked for what it may change: only DDC and the
+EPDMS built on it, and DDC only upwards.
 """
 
 import gzip
@@ -16,7 +21,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import rtw_drive
-from rtw_drive.scoring import get_cache, score_flat, track_plans
+from rtw_drive.scoring import ROUTE_LANES, get_cache, score_flat, track_plans
 from rtw_drive.scoring.cache import initial_state
 from rtw_drive.scoring.metrics import comfort
 from rtw_drive.scoring.tracking import ACCEL, HEADING, SPEED, YAW_ACCEL, YAW_RATE, track
@@ -25,6 +30,8 @@ DATA = Path(__file__).parent / "data" / "conformance"
 MIN_AGREEMENT = 0.995
 POSE_TOLERANCE = 0.01  # m
 VALUE_TOLERANCE = 1e-6
+#: The fixtures' on-route lanes: NAVSIM was handed exactly scene.route_lane_ids (tests/data/conformance/README.md).
+FIXTURE_ROUTE_LANES = "listed"
 
 
 def _load(name: str) -> dict:
@@ -61,7 +68,8 @@ def fixture():
         "e2": e2,
         "navsim_states": np.asarray(navsim_states, dtype=np.float64),
         "tracked": tracked,
-        "scores": score_flat(scenes, plans, index),
+        "scores": score_flat(scenes, plans, index, route_lanes=FIXTURE_ROUTE_LANES),
+        "scores_default": score_flat(scenes, plans, index),
     }
 
 
@@ -185,7 +193,7 @@ def test_v2_single_query_has_no_ec(fixture):
 def test_v2_human_trajectory_scores(fixture):
     """The human trajectory tracked and scored alone: the human filter's input."""
     for scene, rec in zip(fixture["scenes"], fixture["v2"]["scenes"], strict=True):
-        human = get_cache(scene).variant(True).human
+        human = get_cache(scene, FIXTURE_ROUTE_LANES).variant(True).human
         assert {k: human[k] for k in rec["human"]} == rec["human"], scene.scene_id
 
 
@@ -199,3 +207,28 @@ def test_v2_ep_and_epdms(fixture, key, expected):
     got, want = fixture["scores"][key], _expected(fixture["e2"], expected)
     diff = np.abs(got - want)
     _assert_agreement(diff <= VALUE_TOLERANCE, f"v2 {key}", fixture["names"], diff.round(6).tolist())
+
+
+# ----------------------------------------------------------------------------------------------- default route_lanes
+#: The keys the default on-route lanes may change: DDC (both rules), the EPDMS multiplied by it, and what rests on
+#: PDM-Closed's choice and on the human filter (the reference's and the human's DDC, the starting lane).
+ROUTE_DEPENDENT = ("ddc", "ddc_v1_1", "epdms", "epdms_unfiltered", "ep_epdms", "tlc", "ep", "pdms")
+
+
+def test_default_route_lanes_change_only_route_dependent_keys(fixture):
+    """``route_lanes="roadblocks"`` (the default) is a superset of the fixtures' lanes: every key that does not
+    read the on-route lanes is unchanged, and DDC never drops (fewer steps count as off route)."""
+    assert ROUTE_LANES[0] == "roadblocks"
+    listed, wide = fixture["scores"], fixture["scores_default"]
+    for key in listed:
+        if key not in ROUTE_DEPENDENT:
+            np.testing.assert_array_equal(wide[key], listed[key], err_msg=key)
+    for key in ("ddc", "ddc_v1_1"):
+        assert np.all(wide[key] >= listed[key]), key
+    for key, expected, rows in (("ddc", "ddc", fixture["e2"]), ("ddc_v1_1", "ddc_v1_1", fixture["e1"]),
+                                ("epdms", "epdms_human_filter_ec_dropped", fixture["e2"])):  # fmt: skip
+        share = np.mean(np.abs(wide[key] - _expected(rows, expected)) <= VALUE_TOLERANCE)
+        print(f"default route_lanes: {key} agrees with the fixture on {100 * share:.2f} % of {len(rows)} plans")
+    changed = wide["ddc"] != listed["ddc"]
+    assert changed.any()  # the fixture's lane changes into same-direction lanes
+    assert {n.split(":")[1] for n in fixture["names"][changed]} >= {"swerve_left", "swerve_right"}

@@ -12,6 +12,10 @@ beside) and the two navhard scenes whose PDM-Closed proposals need NAVSIM's shar
 (docs/scoring.md section 4). Every scene carries every plan kind (``reverse_2mps`` only exists in the
 reversing scene). ``RTW_CONFORMANCE_ALL=1`` runs all 64 scenes (a few minutes on one core);
 ``RTW_CONFORMANCE_DIR`` points at another copy of the fixtures.
+
+The fixtures were made by handing NAVSIM exactly ``scene.route_lane_ids`` as its on-route lanes, so every call
+here passes ``route_lanes="listed"`` (the default, "roadblocks", also counts the same-direction lanes beside the
+route, as NAVSIM does on its own maps; tests/test_conformance.py checks what that changes).
 """
 
 import gzip
@@ -58,6 +62,8 @@ POSE_TOL = 0.01
 V1_KEYS = ("nc", "dac", "ttc", "comfort")
 V2_KEYS = ("nc", "dac", "ddc", "tlc", "ttc", "lk", "hc")
 V2_NAMES = {"nc": "nc_epdms", "ttc": "ttc_epdms"}  # the reference's key of each v2 sub-score where it differs
+#: The fixtures' on-route lanes: NAVSIM was handed exactly scene.route_lane_ids (tests/data/conformance/README.md).
+ROUTE_LANES = "listed"
 
 
 def _load(name: str) -> dict:
@@ -77,14 +83,16 @@ def cases() -> list[dict]:
         scene = rtw_drive.Scene.from_dict(s1["scene"])
         if not ALL and scene.scene_id not in SUBSET:
             continue
-        m = SceneMap(scene)
+        m = SceneMap(scene, ROUTE_LANES)
         refs = s1["references"]
         stored = np.asarray(refs["poses"])
         closed = {version: pdm_closed(scene, version, m=m) for version in ("pdms", "epdms")}
         plans = np.asarray([p["poses"] for p in s1["plans"]])
-        scores = reference_score_batch(scene, plans, references={v: c.poses for v, c in closed.items()})
+        scores = reference_score_batch(scene, plans, references={v: c.poses for v, c in closed.items()},
+                                       route_lanes=ROUTE_LANES)  # fmt: skip
         # PDM-Closed's selection alone, among the 15 stored proposals (v1.1)
-        given = reference_score_batch(scene, plans, references={"pdms": stored, "epdms": closed["epdms"].poses})
+        given = reference_score_batch(scene, plans, references={"pdms": stored, "epdms": closed["epdms"].poses},
+                                      route_lanes=ROUTE_LANES)  # fmt: skip
         scene_case = {
             "scene": scene.scene_id,
             "closed": closed,

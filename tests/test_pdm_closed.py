@@ -3,6 +3,10 @@
 The fixtures in tests/data/conformance hold scenes with NAVSIM's own PDM-Closed run on them (its 15 proposals,
 its choice), 15 stored candidate references with the choice PDM-Closed's selection makes among them, and the
 EP / PDMS / EPDMS that NAVSIM v1.1 and v2 give every plan.
+
+The fixtures were made by handing NAVSIM exactly ``scene.route_lane_ids`` as its on-route lanes (which the
+starting lane, the red-light obstacles and the selection's DDC read), so the comparisons with them pass
+``route_lanes="listed"``; the default, "roadblocks", also counts the same-direction lanes beside the route.
 """
 
 from __future__ import annotations
@@ -20,6 +24,8 @@ from rtw_drive.scoring.metrics import progress
 DATA = Path(__file__).parent / "data" / "conformance"
 TOLERANCE = 1e-6
 REQUIRED = 99.5  # per cent of plans
+#: The fixtures' on-route lanes: NAVSIM was handed exactly scene.route_lane_ids (tests/data/conformance/README.md).
+ROUTE_LANES = "listed"
 
 
 @pytest.fixture(scope="module")
@@ -100,23 +106,23 @@ def conformance(v1: dict, v2: dict, scenes: list[rtw_drive.Scene]) -> dict[str, 
 
     for rec1, rec2, scene in zip(v1["scenes"], v2["scenes"], scenes, strict=True):
         up1, up2 = rec1["references"]["upstream_pdm_closed"], rec2["reference"]
-        mine = pdm_closed.generate_proposals(scene)
+        mine = pdm_closed.generate_proposals(scene, route_lanes=ROUTE_LANES)
         add("starting lane, scenes", str(mine.starting_lane) == str(up1["starting_lane"]))
         add("speed limit, scenes", abs(mine.speed_limit - up1["max_target_speed"]) < 1e-6)
         err = np.abs(mine.poses - np.array(up1["proposal_poses"]))
         err[..., 2] = np.abs(np.angle(np.exp(1j * err[..., 2])))
         add("15 proposals within 1e-6, scenes", err.max() < 1e-6)
-        ref = rtw_drive.scoring.reference_trajectory(scene)
+        ref = rtw_drive.scoring.reference_trajectory(scene, route_lanes=ROUTE_LANES)
         for version, up in (("v1.1", up1), ("v2", up2)):
             key = "pdms" if version == "v1.1" else "epdms"
             add(f"{version} choice, scenes", ref.choice[key] == up["choice"])
             add(f"{version} reference poses, scenes", np.allclose(ref.poses(key), up["poses"], atol=1e-6, rtol=0))
         stored = np.array(rec1["references"]["poses"])
-        picked = rtw_drive.scoring.reference_trajectory(scene, stored).choice["pdms"]
+        picked = rtw_drive.scoring.reference_trajectory(scene, stored, route_lanes=ROUTE_LANES).choice["pdms"]
         add("choice among the stored references, scenes", picked == rec1["references"]["pdm_closed_choice"])
         plans = np.array([p["poses"] for p in rec1["plans"]])[None]
-        own = rtw_drive.score([scene], plans)
-        given = rtw_drive.score([scene], plans, references=[stored])
+        own = rtw_drive.score([scene], plans, route_lanes=ROUTE_LANES)
+        given = rtw_drive.score([scene], plans, references=[stored], route_lanes=ROUTE_LANES)
         for i, (p1, p2) in enumerate(zip(rec1["plans"], rec2["plans"], strict=True)):
             e1, e2 = p1["expected"], p2["expected"]
             add("EP vs ep_upstream", abs(own["ep"][0, i] - e1["ep_upstream"]) <= TOLERANCE)

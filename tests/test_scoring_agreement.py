@@ -2,9 +2,11 @@
 
 More than 500 (scene, plan) pairs: generated navtest scenes (``rtw_drive.make_scenes``) plus a few
 hand-built signalised intersections, each with near-human plans and with plans built deliberately to
-collide, leave the road, run a red light and brake hard, scored with the defaults (NAVSIM's quirks
-reproduced); and about 100 more scored with ``navsim_compat=False`` and an earlier plan each (EC).
-Discrete sub-scores must agree exactly, the continuous ones (EP, PDMS, EPDMS, progress, distances) to 1e-9.
+collide, leave the road, run a red light, change lanes and brake hard, scored with the defaults (NAVSIM's
+quirks reproduced, ``route_lanes="roadblocks"``); about 100 more scored with ``route_lanes="listed"`` (the
+on-route lanes of the conformance fixtures), and about 100 more with ``navsim_compat=False`` and an earlier
+plan each (EC). Discrete sub-scores must agree exactly, the continuous ones (EP, PDMS, EPDMS, progress,
+distances) to 1e-9.
 """
 
 import numpy as np
@@ -18,12 +20,14 @@ from rtw_drive.testing import (
     constant_velocity_plan,
     hard_brake_plan,
     intersection,
+    lane_change_plan,
     off_road_plan,
     red_light_plan,
     route_plan,
 )
 
-N_NAVTEST = 34
+N_NAVTEST = 30
+N_LISTED = 6  #: navtest scenes of the route_lanes="listed" set
 N_CORRECTED = 6  #: navtest scenes of the navsim_compat=False set
 EXACT = (
     "nc", "nc_epdms", "dac", "ddc", "ddc_v1_1", "tlc", "ttc", "ttc_epdms", "comfort", "comfort_v2", "lk", "hc", "ec",
@@ -51,6 +55,9 @@ def _plans(scene, rng) -> tuple[list[np.ndarray], list[str]]:
         labels.append("route")
     plans.append(constant_velocity_plan(v, rng.uniform(-0.3, 0.3)))
     labels.append("arc")
+    for side in (-1.0, 1.0):  # into the lane beside the route (same direction or oncoming, if there is one)
+        plans.append(lane_change_plan(max(v, 3.0), side * rng.uniform(3.0, 4.0), duration=rng.uniform(1.5, 3.0)))
+        labels.append("lane_change")
     if scene.agents:
         for i in rng.choice(len(scene.agents), size=min(2, len(scene.agents)), replace=False):
             plans.append(collision_plan(scene, int(i), int(rng.integers(8, 36))))
@@ -80,7 +87,7 @@ def _intersections(rng) -> list:
     return scenes
 
 
-def _score_pairs(scenes, rng, navsim_compat: bool = True, with_previous: bool = False):
+def _score_pairs(scenes, rng, navsim_compat: bool = True, with_previous: bool = False, route_lanes: str = "roadblocks"):
     """Both scorers on every plan of every scene: (fast dict of (N,) arrays, reference dicts, plan labels)."""
     all_plans, labels, index = [], [], []
     for s, scene in enumerate(scenes):
@@ -92,12 +99,13 @@ def _score_pairs(scenes, rng, navsim_compat: bool = True, with_previous: bool = 
     index = np.asarray(index)
     # plans made 0.5 s earlier (ego frame then): the same plans, perturbed
     prev = plans + rng.normal(0.0, 0.3, plans.shape) * np.array([1.0, 0.3, 0.02]) if with_previous else None
-    fast = score_flat(scenes, plans, index, previous_plans=prev, navsim_compat=navsim_compat)
+    fast = score_flat(scenes, plans, index, previous_plans=prev, navsim_compat=navsim_compat, route_lanes=route_lanes)
     slow = [None] * len(plans)
     for s, scene in enumerate(scenes):
         rows = np.flatnonzero(index == s)
         prev_rows = None if prev is None else prev[rows]
-        for r, m in zip(rows, reference_score_batch(scene, plans[rows], prev_rows, navsim_compat=navsim_compat), strict=True):
+        got = reference_score_batch(scene, plans[rows], prev_rows, navsim_compat=navsim_compat, route_lanes=route_lanes)
+        for r, m in zip(rows, got, strict=True):
             slow[r] = m
     return fast, slow, labels
 
@@ -110,6 +118,15 @@ def pairs():
 
 
 @pytest.fixture(scope="module")
+def listed_pairs():
+    """A smaller set scored with the conformance fixtures' on-route lanes (``route_lanes="listed"``)."""
+    rng = np.random.default_rng(11)
+    first = N_NAVTEST + N_CORRECTED
+    scenes = rtw_drive.make_scenes("navtest", rtw_drive.suite_seeds("navtest")[first : first + N_LISTED])
+    return _score_pairs(scenes + _intersections(rng)[:1], rng, route_lanes="listed")
+
+
+@pytest.fixture(scope="module")
 def corrected_pairs():
     """A smaller set scored with NAVSIM's quirks corrected (``navsim_compat=False``) and with earlier plans (EC)."""
     rng = np.random.default_rng(7)
@@ -117,11 +134,17 @@ def corrected_pairs():
     return _score_pairs(scenes + _intersections(rng)[:2], rng, navsim_compat=False, with_previous=True)
 
 
-def test_enough_pairs(pairs, corrected_pairs):
+def test_enough_pairs(pairs, listed_pairs, corrected_pairs):
     _, slow, labels = pairs
     assert len(slow) >= 500
-    for category in ("collide", "off_road", "red_light", "hard_brake"):
+    for category in ("collide", "off_road", "red_light", "lane_change", "hard_brake"):
         assert labels.count(category) >= 8, category
+    # the two on-route rules differ on lane changes into a same-direction lane: both sets hold such plans
+    lane_changes = [m["ddc"] for m, lab in zip(slow, labels, strict=True) if lab == "lane_change"]
+    assert 1.0 in lane_changes and min(lane_changes) < 1.0
+    _, slow, labels = listed_pairs
+    assert len(slow) >= 90
+    assert min(m["ddc"] for m, lab in zip(slow, labels, strict=True) if lab == "lane_change") < 1.0
     _, slow, _ = corrected_pairs
     assert len(slow) >= 90
     ec = [m["ec"] for m in slow]
@@ -140,7 +163,7 @@ def disagreements(fast, slow) -> dict[str, list[int]]:
     return out
 
 
-@pytest.mark.parametrize("which", ["pairs", "corrected_pairs"])
+@pytest.mark.parametrize("which", ["pairs", "listed_pairs", "corrected_pairs"])
 def test_scores_agree(which, request):
     fast, slow, labels = request.getfixturevalue(which)
     bad = disagreements(fast, slow)

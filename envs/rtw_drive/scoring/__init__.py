@@ -4,6 +4,7 @@ everything it is built from (docs/scoring.md, all sections).
 - :mod:`~rtw_drive.scoring.geometry`: vectorised geometry (boxes, separating axes, rasters, polyline queries);
 - :mod:`~rtw_drive.scoring.tracking`: the batched LQR + kinematic bicycle tracker;
 - :mod:`~rtw_drive.scoring.pdm_closed`: PDM-Closed, the reference trajectory for EP;
+- :mod:`~rtw_drive.scoring.route_lanes`: the on-route lanes DDC, TLC and PDM-Closed read (option ``route_lanes``);
 - :mod:`~rtw_drive.scoring.metrics`: one sub-score per module, pure functions of arrays;
 - :mod:`~rtw_drive.scoring.batch`: input checks and the per-call batch of scene caches;
 - :mod:`~rtw_drive.scoring.cache`: the per-scene caches (:func:`get_cache`, :func:`clear_cache`);
@@ -30,6 +31,10 @@ Pipeline for N plans of any mix of scenes:
 
 ``navsim_compat`` (default True) reproduces NAVSIM's released code and its quirks; False corrects them
 (docs/scoring.md section 5.1). What depends on it is cached per value (:class:`~rtw_drive.scoring.cache.ScoringVariant`).
+``route_lanes`` (default ``"roadblocks"``: the followed lanes, the same-direction lanes beside them and the
+connectors joining them, NAVSIM's rule; ``"listed"``: ``scene.route_lane_ids`` only, as the conformance fixtures
+handed scenes to NAVSIM) chooses the on-route lanes (docs/scoring.md section 3); each value has its own
+:class:`~rtw_drive.scoring.cache.SceneCache`, which shares all but the on-route parts with the other.
 
 Everything a scene needs that does not depend on the plan is built once and cached on the scene object
 (``scene.__dict__["_rtw_cache"]``): the map masks, lane polygons, route line, agent arrays, the tracked
@@ -62,12 +67,14 @@ from rtw_drive.scoring.aggregation import CONVENTIONS, EXTRA_KEYS, SCORE_KEYS
 from rtw_drive.scoring.api import Scorer, human_filter_input, score, score_flat, score_human, score_states, track_plans
 from rtw_drive.scoring.batch import DT, ON_INVALID
 from rtw_drive.scoring.cache import SceneCache, build_cache, clear_cache, get_cache, reference_trajectory
+from rtw_drive.scoring.route_lanes import ROUTE_LANES, on_route_lane_ids
 
 __all__ = [
     "CONVENTIONS",
     "DT",
     "EXTRA_KEYS",
     "ON_INVALID",
+    "ROUTE_LANES",
     "SCORE_KEYS",
     "SceneCache",
     "Scorer",
@@ -75,6 +82,7 @@ __all__ = [
     "clear_cache",
     "get_cache",
     "human_filter_input",
+    "on_route_lane_ids",
     "reference_trajectory",
     "score",
     "score_flat",

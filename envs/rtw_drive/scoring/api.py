@@ -5,6 +5,11 @@ Every function takes ``navsim_compat``: True (the default) reproduces NAVSIM's r
 included (docs/scoring.md section 5.1), so that numbers are comparable with published NAVSIM results; False
 gives the corrected behaviour (nuPlan's speed-profile fit, the EPDMS rule for PDMS's EP, the scene's yaw rate
 and a matching steering angle at t = 0), to be reported as such.
+
+Every scoring function also takes ``route_lanes``, the on-route lanes that DDC, TLC and PDM-Closed read
+(docs/scoring.md section 3, :mod:`rtw_drive.scoring.route_lanes`): ``"roadblocks"`` (the default, NAVSIM's rule:
+the followed lanes, the same-direction lanes beside them and the connectors joining them) or ``"listed"``
+(``scene.route_lane_ids`` alone, as the conformance fixtures handed scenes to NAVSIM).
 """
 
 from __future__ import annotations
@@ -19,15 +24,15 @@ from rtw_drive.scenes.scene import N_PLAN, N_STATES, Scene
 from rtw_drive.scoring.aggregation import EXTRA_KEYS, _apply_invalid, _empty_keys, _epdms_sub, _finish
 from rtw_drive.scoring.batch import _Batch, _check_on_invalid, _get_batch, _sanitize, _states_from_xyhv, _to_world
 from rtw_drive.scoring.cache import (
-    _CACHE_KEY,
     SceneCache,
-    _fingerprint,
+    _stored_caches,
     get_cache,
     reference_progress,
     track_scene_plans,
 )
 from rtw_drive.scoring.metrics import aggregate, open_loop
 from rtw_drive.scoring.passes import _extended_comfort, _history_comfort, _open_loop_into, _score_batch
+from rtw_drive.scoring.route_lanes import DEFAULT_ROUTE_LANES, check_route_lanes
 from rtw_drive.scoring.tracking import N_STATE_FIELDS, track
 
 
@@ -46,6 +51,7 @@ def score_flat(
     previous_plans: np.ndarray | None = None,
     navsim_compat: bool = True,
     references: Sequence[np.ndarray | None] | None = None,
+    route_lanes: str = DEFAULT_ROUTE_LANES,
 ) -> dict[str, np.ndarray]:
     """Score N plans, each against its own scene (the flat core of :func:`score`).
 
@@ -56,10 +62,13 @@ def score_flat(
     :param previous_plans: optional (N, 8, 3) plans made 0.5 s earlier (for EC); rows with NaN mean "none"
     :param navsim_compat: True (default) reproduces NAVSIM, its quirks included; False the corrected rules
     :param references: optional reference trajectories for EP, one entry per scene (see :func:`score`)
+    :param route_lanes: the on-route lanes of DDC, TLC and PDM-Closed: "roadblocks" (default) or "listed"
+        (see :func:`score`)
     :return: every key of ``rtw_drive.METRIC_KEYS`` plus the extras, each an (N,) float array
     """
     _check_on_invalid(on_invalid)
     navsim_compat = _check_compat(navsim_compat)
+    route_lanes = check_route_lanes(route_lanes)
     plans = np.asarray(plans, dtype=np.float64)
     if plans.ndim != 3 or plans.shape[1:] != (N_PLAN, 3):
         raise ValueError(f"plans must have shape (N, {N_PLAN}, 3), got {plans.shape}")
@@ -72,7 +81,7 @@ def score_flat(
         )
     plans, invalid = _sanitize(plans, on_invalid)
     used, cidx = np.unique(scene_index, return_inverse=True)
-    caches = [get_cache(scenes[i]) for i in used]
+    caches = [get_cache(scenes[i], route_lanes) for i in used]
     refs = reference_progress(caches, used, references, len(scenes), navsim_compat)
     # The scorer creates few but short-lived shapely objects; a cyclic-GC pass over everything the caches
     # hold would cost more than the scoring itself, so collection waits until the call returns.
@@ -135,6 +144,7 @@ def score(
     previous_plans: np.ndarray | None = None,
     navsim_compat: bool = True,
     references: Sequence[np.ndarray | None] | np.ndarray | None = None,
+    route_lanes: str = DEFAULT_ROUTE_LANES,
 ) -> dict[str, np.ndarray]:
     """Score G plans for each of S scenes, or G plans of one scene.
 
@@ -150,11 +160,17 @@ def score(
         PDM-Closed's selection picks from (per version, against its forecast). Either way the reference is tracked
         from the ego state and scored on the scene's future like a plan. For one scene: None or one array.
         Results are kept on the scene's cache per content, so repeated calls with the same arrays are cheap
+    :param route_lanes: the on-route lanes that DDC, TLC and PDM-Closed (starting lane, red connectors) read
+        (docs/scoring.md section 3): "roadblocks" (default; NAVSIM's rule: the followed lanes
+        ``scene.route_lane_ids``, the lanes beside them running the same way, and the connectors joining such
+        lanes, so a lane change into a same-direction lane is no DDC violation) or "listed"
+        (``scene.route_lane_ids`` only, how the conformance fixtures handed scenes to NAVSIM)
     :return: every key of ``rtw_drive.METRIC_KEYS`` plus extras (``nc_epdms``, ``ep_epdms``, ``ttc_epdms``,
         ``ddc_v1_1``, ``comfort_v2``, ``epdms_unfiltered``, ``progress``, ``ec_available``, ``invalid``,
         per-convention open-loop keys), each (S, G), or (G,) for one scene
     """
     _check_on_invalid(on_invalid)
+    check_route_lanes(route_lanes)
     if isinstance(scenes, Scene):
         plans = np.asarray(plans, dtype=np.float64)
         if plans.ndim != 3 or plans.shape[1:] != (N_PLAN, 3):
@@ -162,7 +178,7 @@ def score(
         prev = None if previous_plans is None else np.asarray(previous_plans, dtype=np.float64)[None]
         refs = None if references is None else [references]
         out = score([scenes], plans[None], on_invalid=on_invalid, previous_plans=prev, navsim_compat=navsim_compat,
-                    references=refs)  # fmt: skip
+                    references=refs, route_lanes=route_lanes)  # fmt: skip
         return {k: v[0] for k, v in out.items()}
     s = len(scenes)
     plans = np.asarray(plans, dtype=np.float64)
@@ -176,20 +192,25 @@ def score(
             raise ValueError(f"previous_plans must have the shape of plans {plans.shape}, got {prev.shape}")
         prev = prev.reshape(s * g, N_PLAN, 3)
     flat = score_flat(scenes, plans.reshape(s * g, N_PLAN, 3), np.repeat(np.arange(s), g), on_invalid=on_invalid,
-                      previous_plans=prev, navsim_compat=navsim_compat, references=references)  # fmt: skip
+                      previous_plans=prev, navsim_compat=navsim_compat, references=references,
+                      route_lanes=route_lanes)  # fmt: skip
     return {k: v.reshape(s, g) for k, v in flat.items()}
 
 
-def score_human(scenes: Sequence[Scene], *, navsim_compat: bool = True) -> dict[str, np.ndarray]:
+def score_human(
+    scenes: Sequence[Scene], *, navsim_compat: bool = True, route_lanes: str = DEFAULT_ROUTE_LANES
+) -> dict[str, np.ndarray]:
     """The human trajectory's scores per scene: its plan (``scene.human_plan``) scored as any plan, each (S,).
 
-    Open-loop keys compare the human plan with itself (0 error).
+    Open-loop keys compare the human plan with itself (0 error). ``navsim_compat`` and ``route_lanes`` as in
+    :func:`score`.
     """
+    check_route_lanes(route_lanes)
     scenes = list(scenes)
     if not scenes:
         return {k: np.zeros(0) for k in (*METRIC_KEYS, *EXTRA_KEYS)}
     plans = np.stack([np.asarray(s.human_plan, dtype=np.float64) for s in scenes])
-    out = score_flat(scenes, plans, np.arange(len(scenes)), navsim_compat=navsim_compat)
+    out = score_flat(scenes, plans, np.arange(len(scenes)), navsim_compat=navsim_compat, route_lanes=route_lanes)
     out["endpoint_l1"] = np.zeros(len(scenes))
     for conv in open_loop.CONVENTIONS:
         for t in open_loop.HORIZONS_S:
@@ -199,11 +220,15 @@ def score_human(scenes: Sequence[Scene], *, navsim_compat: bool = True) -> dict[
     return out
 
 
-def human_filter_input(scenes: Sequence[Scene], *, navsim_compat: bool = True) -> dict[str, np.ndarray]:
+def human_filter_input(
+    scenes: Sequence[Scene], *, navsim_compat: bool = True, route_lanes: str = DEFAULT_ROUTE_LANES
+) -> dict[str, np.ndarray]:
     """The human filter's input per scene (docs/scoring.md section 5): the human plan tracked and scored alone with
-    the EPDMS rules (EP = HC = 1), keys ``nc, dac, ddc, tlc, ep, ttc, lk, hc``, each (S,)."""
+    the EPDMS rules (EP = HC = 1), keys ``nc, dac, ddc, tlc, ep, ttc, lk, hc``, each (S,); options as in
+    :func:`score`."""
     navsim_compat = _check_compat(navsim_compat)
-    rows = [get_cache(s).variant(navsim_compat).human for s in scenes]
+    route_lanes = check_route_lanes(route_lanes)
+    rows = [get_cache(s, route_lanes).variant(navsim_compat).human for s in scenes]
     return {k: np.array([r[k] for r in rows], dtype=np.float64) for k in aggregate.FILTERED_KEYS}
 
 
@@ -219,7 +244,12 @@ def track_plans(scene: Scene, plans: np.ndarray, *, navsim_compat: bool = True) 
 
 
 def score_states(
-    scenes: Sequence[Scene], states: np.ndarray, scene_index: np.ndarray, *, navsim_compat: bool = True
+    scenes: Sequence[Scene],
+    states: np.ndarray,
+    scene_index: np.ndarray,
+    *,
+    navsim_compat: bool = True,
+    route_lanes: str = DEFAULT_ROUTE_LANES,
 ) -> dict[str, np.ndarray]:
     """Closed-loop sub-scores of already-simulated states (no tracking), without EC (unavailable).
 
@@ -229,9 +259,11 @@ def score_states(
         (acceleration, yaw rate and yaw acceleration are then taken from finite differences)
     :param scene_index: (N,) scene of each row
     :param navsim_compat: which EP rule and which reference / human scores (see :func:`score`)
+    :param route_lanes: the on-route lanes of DDC, TLC and PDM-Closed (see :func:`score`)
     :return: the closed-loop keys (nc ... epdms and their EPDMS variants, epdms_unfiltered, progress), each (N,)
     """
     navsim_compat = _check_compat(navsim_compat)
+    route_lanes = check_route_lanes(route_lanes)
     states = np.asarray(states, dtype=np.float64)
     if states.ndim != 3 or states.shape[1] != N_STATES or states.shape[2] not in (4, N_STATE_FIELDS):
         raise ValueError(f"states must have shape (N, {N_STATES}, 4) or (N, {N_STATES}, {N_STATE_FIELDS}), got {states.shape}")
@@ -239,7 +271,7 @@ def score_states(
         states = np.stack([_states_from_xyhv(s) for s in states]) if len(states) else np.zeros((0, N_STATES, N_STATE_FIELDS))
     used, cidx = np.unique(np.asarray(scene_index), return_inverse=True)
     cidx = cidx.astype(np.int64).reshape(-1)
-    caches = [get_cache(scenes[i]) for i in used]
+    caches = [get_cache(scenes[i], route_lanes) for i in used]
     n = len(states)
     if n == 0:
         return {}
@@ -252,23 +284,25 @@ class Scorer:
 
     :param on_invalid: "raise" or "zero" (see :func:`score`)
     :param navsim_compat: True (default) reproduces NAVSIM, its quirks included; False the corrected rules
+    :param route_lanes: the on-route lanes of DDC, TLC and PDM-Closed: "roadblocks" (default) or "listed"
+        (see :func:`score`)
     """
 
-    def __init__(self, on_invalid: str = "raise", navsim_compat: bool = True) -> None:
+    def __init__(self, on_invalid: str = "raise", navsim_compat: bool = True, route_lanes: str = DEFAULT_ROUTE_LANES) -> None:
         _check_on_invalid(on_invalid)
         self.on_invalid = on_invalid
         self.navsim_compat = _check_compat(navsim_compat)
+        self.route_lanes = check_route_lanes(route_lanes)
 
     def prepare(self, scenes: Sequence[Scene]) -> float:
-        """Build the caches of the scenes now (for this scorer's ``navsim_compat``); returns the seconds it took
-        for the parts not built before."""
+        """Build the caches of the scenes now (for this scorer's ``navsim_compat`` and ``route_lanes``); returns the
+        seconds it took for the parts not built before."""
         total = 0.0
         for s in scenes:
-            entry = s.__dict__.get(_CACHE_KEY)
-            stale = entry is None or entry[1] is None or entry[0] != _fingerprint(s)
-            if stale or self.navsim_compat not in entry[1].variants:
-                cache = get_cache(s)
-                before = 0.0 if stale else cache.build_seconds
+            cache = _stored_caches(s).get(self.route_lanes)
+            if cache is None or self.navsim_compat not in cache.variants:
+                before = 0.0 if cache is None else cache.build_seconds
+                cache = get_cache(s, self.route_lanes)
                 cache.variant(self.navsim_compat)
                 total += cache.build_seconds - before
         return float(total)
@@ -278,14 +312,15 @@ class Scorer:
         references: Sequence[np.ndarray | None] | np.ndarray | None = None,
     ) -> dict[str, np.ndarray]:  # fmt: skip
         return score(scenes, plans, on_invalid=self.on_invalid, previous_plans=previous_plans,
-                     navsim_compat=self.navsim_compat, references=references)  # fmt: skip
+                     navsim_compat=self.navsim_compat, references=references, route_lanes=self.route_lanes)  # fmt: skip
 
     def score_flat(
         self, scenes: Sequence[Scene], plans: np.ndarray, scene_index: np.ndarray, previous_plans: np.ndarray | None = None,
         references: Sequence[np.ndarray | None] | None = None,
     ) -> dict[str, np.ndarray]:  # fmt: skip
         return score_flat(scenes, plans, scene_index, on_invalid=self.on_invalid, previous_plans=previous_plans,
-                          navsim_compat=self.navsim_compat, references=references)  # fmt: skip
+                          navsim_compat=self.navsim_compat, references=references,
+                          route_lanes=self.route_lanes)  # fmt: skip
 
     def human(self, scenes: Sequence[Scene]) -> dict[str, np.ndarray]:
-        return score_human(scenes, navsim_compat=self.navsim_compat)
+        return score_human(scenes, navsim_compat=self.navsim_compat, route_lanes=self.route_lanes)

@@ -1,8 +1,9 @@
 """Per-scene caches: everything about a scene that the scorer needs and no plan changes (map masks, lane
-polygons, route, agent arrays, the past states HC reads), built once and kept on the scene object
-(:func:`get_cache`), and, per value of ``navsim_compat``, what depends on it (:class:`ScoringVariant`: the
-initial states, the reference trajectory's multiplied progress for EP, the human trajectory's scores for the
-human filter), built on first use.
+polygons, route, agent arrays, the past states HC reads), built once per value of ``route_lanes`` and kept on
+the scene object (:func:`get_cache`; the caches of the two values share everything but the on-route mask and
+the red on-route connectors), and, per value of ``navsim_compat``, what depends on it (:class:`ScoringVariant`:
+the initial states, the reference trajectory's multiplied progress for EP, the human trajectory's scores for
+the human filter), built on first use.
 """
 
 from __future__ import annotations
@@ -31,8 +32,10 @@ from rtw_drive.scoring.geometry import (
     polygons_mask,
 )
 from rtw_drive.scoring.metrics import comfort, lane_keeping
-from rtw_drive.scoring.passes import _open_loop_collisions, score_tracked
+from rtw_drive.scoring.passes import _ON_ROUTE, _open_loop_collisions, score_tracked
 from rtw_drive.scoring.pdm_closed import PDMClosedReference, SelectionMap, check_references, pdm_closed_reference
+from rtw_drive.scoring.route_lanes import DEFAULT_ROUTE_LANES, check_route_lanes
+from rtw_drive.scoring.route_lanes import on_route_lane_ids as _on_route_ids
 from rtw_drive.scoring.tracking import ACCEL, HEADING, initial_steering, track, track_reference
 
 _CACHE_KEY = "_rtw_cache"
@@ -40,7 +43,8 @@ _CACHE_KEY = "_rtw_cache"
 
 @dataclass
 class ScoringVariant:
-    """What a scene's scores depend on besides the plan, for one value of ``navsim_compat``."""
+    """What a scene's scores depend on besides the plan, for one value of ``navsim_compat`` (and the cache's
+    ``route_lanes``)."""
 
     init: np.ndarray  # (4,) speed, acceleration, yaw rate, steering angle the plans are tracked from
     prev_init: np.ndarray  # (7,) pose (3), speed, acceleration, yaw rate, steering at t = -0.5 s (EC)
@@ -52,7 +56,8 @@ class ScoringVariant:
 
 @dataclass
 class SceneCache:
-    """Everything about one scene that the scorer needs and that no plan changes."""
+    """Everything about one scene that the scorer needs and that no plan changes, for one value of ``route_lanes``
+    (:attr:`route_lanes`; :attr:`route_ids` are its on-route lanes, :mod:`rtw_drive.scoring.route_lanes`)."""
 
     pose: np.ndarray
     speed: float
@@ -82,6 +87,8 @@ class SceneCache:
     past_heading: np.ndarray  # (14,) and headings
     past_kinematics: np.ndarray  # (16, 4) speed, acceleration, yaw rate at the past poses, and nothing else
     scene: Scene | None = field(default=None, repr=False)
+    route_lanes: str = DEFAULT_ROUTE_LANES  # which on-route lanes this cache's masks and red connectors hold
+    route_ids: tuple[int, ...] = ()  # those on-route lane ids, in the order PDM-Closed's starting lane reads
     variants: dict = field(default_factory=dict, repr=False)
     given_references: dict = field(default_factory=dict, repr=False)  # see given_reference
     build_seconds: float = 0.0
@@ -114,10 +121,10 @@ def _region_bounds(scene: Scene) -> tuple[float, float, float, float]:
     return (x - radius, y - radius, x + radius, y + radius)
 
 
-def on_route_lane_ids(scene: Scene) -> set[int]:
-    """The on-route lanes and connectors that DDC and TLC read: ``scene.route_lane_ids`` (the lanes NAVSIM was handed
-    as its on-route lanes in the conformance fixtures)."""
-    return set(scene.route_lane_ids)
+def on_route_lane_ids(scene: Scene, route_lanes: str = DEFAULT_ROUTE_LANES) -> set[int]:
+    """The on-route lanes and connectors that DDC, TLC and PDM-Closed read under ``route_lanes``
+    (:func:`rtw_drive.scoring.route_lanes.on_route_lane_ids`), as a set."""
+    return set(_on_route_ids(scene, route_lanes))
 
 
 def _agent_arrays(agents: list[Agent], pose: np.ndarray) -> dict[str, np.ndarray]:
@@ -165,9 +172,10 @@ def _agent_arrays(agents: list[Agent], pose: np.ndarray) -> dict[str, np.ndarray
     }
 
 
-def _red_connectors(scene: Scene, lights: list[TrafficLight]) -> tuple[list, np.ndarray, np.ndarray]:
+def _red_connectors(scene: Scene, lights: list[TrafficLight], route_ids) -> tuple[list, np.ndarray, np.ndarray]:
+    """The on-route connectors (``route_ids``) with a light that is red at some step: polygons, bounds, red steps."""
     lanes = scene.lane_by_id
-    route = on_route_lane_ids(scene)
+    route = set(route_ids)
     polys, bounds, steps = [], [], []
     for light in lights:
         lane = lanes.get(light.lane_id)
@@ -184,15 +192,20 @@ def _red_connectors(scene: Scene, lights: list[TrafficLight]) -> tuple[list, np.
     return polys, np.stack(bounds), np.stack(steps)
 
 
-def build_cache(scene: Scene) -> SceneCache:
-    """Build (without storing) the per-scene cache; :func:`get_cache` stores it on the scene."""
+def _on_route_mask(scene: Scene, lane_polys: list, route_ids: tuple[int, ...], bounds) -> GridMask:
+    route = set(route_ids)
+    return polygons_mask([p for p, lane in zip(lane_polys, scene.lanes, strict=True) if lane.id in route], bounds)
+
+
+def build_cache(scene: Scene, route_lanes: str = DEFAULT_ROUTE_LANES) -> SceneCache:
+    """Build (without storing) the per-scene cache for ``route_lanes``; :func:`get_cache` stores it on the scene."""
+    route_lanes = check_route_lanes(route_lanes)
     t0 = time.perf_counter()
     bounds = _region_bounds(scene)
     areas = [area_polygon(a) for a in scene.drivable_areas]
     inter_areas = [p for p, a in zip(areas, scene.drivable_areas, strict=True) if a.kind == "intersection"]
     lane_polys = [lane_polygon(lane) for lane in scene.lanes]
-    route_ids = on_route_lane_ids(scene)
-    on_route = [p for p, lane in zip(lane_polys, scene.lanes, strict=True) if lane.id in route_ids]
+    route_ids = _on_route_ids(scene, route_lanes)
     route = shapely.LineString(np.asarray(scene.route_centerline, dtype=np.float64))
     shapely.prepare(route)
     near_route = SegmentIndex([np.asarray(scene.route_centerline, dtype=np.float64)], bounds,
@@ -200,7 +213,7 @@ def build_cache(scene: Scene) -> SceneCache:
     # the raster of "within 0.5 m of the route centreline": the buffer's boundary (within 3 mm of the true one)
     # marks the mixed cells, whose points take the exact segment test
     near_buffer = near_route.geometry.buffer(lane_keeping.MAX_DISTANCE, quad_segs=16)
-    red_polys, red_bounds, red_steps = _red_connectors(scene, scene.traffic_lights)
+    red_polys, red_bounds, red_steps = _red_connectors(scene, scene.traffic_lights, route_ids)
     past = np.asarray(scene.ego.past_poses, dtype=np.float64)
     speed, accel = float(scene.ego.speed), float(scene.ego.acceleration)
     past_lon, past_heading = comfort.history_signals(past, speed, accel)
@@ -215,7 +228,7 @@ def build_cache(scene: Scene) -> SceneCache:
             [
                 polygons_mask(areas, bounds),
                 polygons_mask(inter_areas, bounds),
-                polygons_mask(on_route, bounds),
+                _on_route_mask(scene, lane_polys, route_ids, bounds),
                 GridMask(near_buffer, bounds, exact=near_route.exact),
             ]
         ),
@@ -232,6 +245,8 @@ def build_cache(scene: Scene) -> SceneCache:
         past_heading=past_heading,
         past_kinematics=np.stack(comfort.past_kinematics(past, speed, accel), axis=-1),
         scene=scene,
+        route_lanes=route_lanes,
+        route_ids=route_ids,
         **_agent_arrays(scene.agents, pose),
     )
     cache.human_ol_collide = _open_loop_collisions(_Batch([cache]), np.zeros(1, dtype=np.int64), cache.human_plan[None],
@@ -240,14 +255,39 @@ def build_cache(scene: Scene) -> SceneCache:
     return cache
 
 
-def cache_with_agents(scene: Scene, agents: list[Agent], traffic_lights: list[TrafficLight] | None = None) -> SceneCache:
-    """A copy of the scene's cache with other agents (and, if given, other traffic lights), sharing its map
-    (for scoring against a forecast of the scene, as PDM-Closed's selection does); never stored on the scene."""
-    base = get_cache(scene)
+def _with_route_lanes(base: SceneCache, route_lanes: str) -> SceneCache:
+    """``base`` (a cache of the same scene for another ``route_lanes``) with the on-route mask, the red on-route
+    connectors and the route ids of ``route_lanes``; everything else is shared."""
+    t0 = time.perf_counter()
+    scene = base.scene
+    route_ids = _on_route_ids(scene, route_lanes)
+    if set(route_ids) == set(base.route_ids):
+        masks, red = base.masks, (base.red_polys, base.red_bounds, base.red_steps)
+    else:
+        lane_polys = list(base.lane_tree.geometries)
+        mask = _on_route_mask(scene, lane_polys, route_ids, _region_bounds(scene))
+        masks = base.masks.with_mask(_ON_ROUTE, mask)
+        red = _red_connectors(scene, scene.traffic_lights, route_ids)
+    out = dataclasses.replace(base, masks=masks, red_polys=red[0], red_bounds=red[1], red_steps=red[2],
+                              route_lanes=route_lanes, route_ids=route_ids, variants={}, given_references={})  # fmt: skip
+    out.build_seconds = time.perf_counter() - t0
+    return out
+
+
+def cache_with_agents(
+    scene: Scene,
+    agents: list[Agent],
+    traffic_lights: list[TrafficLight] | None = None,
+    route_lanes: str = DEFAULT_ROUTE_LANES,
+) -> SceneCache:
+    """A copy of the scene's cache for ``route_lanes`` with other agents (and, if given, other traffic lights),
+    sharing its map (for scoring against a forecast of the scene, as PDM-Closed's selection does); never stored
+    on the scene."""
+    base = get_cache(scene, route_lanes)
     changes: dict = dict(_agent_arrays(list(agents), base.pose), variants={}, given_references={}, build_seconds=0.0)
     if traffic_lights is not None:
-        changes.update(zip(("red_polys", "red_bounds", "red_steps"), _red_connectors(scene, list(traffic_lights)),
-                           strict=True))  # fmt: skip
+        red = _red_connectors(scene, list(traffic_lights), base.route_ids)
+        changes.update(zip(("red_polys", "red_bounds", "red_steps"), red, strict=True))
     return dataclasses.replace(base, **changes)
 
 
@@ -318,7 +358,8 @@ def _reference_scores(
         lambda states: comfort.comfort(states[..., ACCEL], None, states[..., HEADING]),
         proposals=proposals,
         pdms_ep_rule="pdms" if navsim_compat else "epdms",
-        selection_map=SelectionMap.from_scene(cache.scene, cache.lane_tree.geometries),
+        selection_map=SelectionMap.from_scene(cache.scene, cache.lane_tree.geometries, route_lanes=cache.route_lanes),
+        route_lanes=cache.route_lanes,
     )
     raw = score_tracked(cache, ref.states[[ref.choice["pdms"], ref.choice["epdms"]]], history=False)
     mp, me = pdms_multiplier(raw) * raw["progress"], epdms_multiplier(raw) * raw["progress"]
@@ -334,11 +375,9 @@ def _score_references(cache: SceneCache, init: np.ndarray, navsim_compat: bool) 
 _GIVEN_KEEP = 8
 
 
-def given_reference(
-    cache: SceneCache, references: np.ndarray, navsim_compat: bool
-) -> tuple[PDMClosedReference, float, float]:
+def given_reference(cache: SceneCache, references: np.ndarray, navsim_compat: bool) -> tuple[PDMClosedReference, float, float]:
     """:func:`_score_references` with PDM-Closed's selection run on given (K, 41, 3) world-frame candidates (K = 1:
-    that trajectory is the reference); kept on the cache per candidate set."""
+    that trajectory is the reference); kept on the cache (one per ``route_lanes``) per candidate set."""
     arr = check_references(references)
     key = (hashlib.sha1(arr.tobytes()).hexdigest(), arr.shape, bool(navsim_compat))
     hit = cache.given_references.pop(key, None)
@@ -382,14 +421,25 @@ def _fingerprint(scene: Scene) -> tuple:
     )
 
 
-def get_cache(scene: Scene) -> SceneCache:
-    """The scene's cache, built on first use and kept on the scene object."""
+def _stored_caches(scene: Scene) -> dict[str, SceneCache]:
+    """The scene's stored caches by ``route_lanes`` ({} when none is stored or the scene changed since)."""
     entry = scene.__dict__.get(_CACHE_KEY)
-    key = _fingerprint(scene)
-    if entry is None or entry[0] != key or entry[1] is None:
-        entry = (key, build_cache(scene))
-        scene.__dict__[_CACHE_KEY] = entry
-    return entry[1]
+    if entry is None or not isinstance(entry[1], dict) or entry[0] != _fingerprint(scene):
+        return {}
+    return {k: c for k, c in entry[1].items() if c is not None}  # a copied scene's caches come back as None
+
+
+def get_cache(scene: Scene, route_lanes: str = DEFAULT_ROUTE_LANES) -> SceneCache:
+    """The scene's cache for ``route_lanes``, built on first use and kept on the scene object (the second value's
+    cache is derived from the first's, sharing all but its on-route parts)."""
+    route_lanes = check_route_lanes(route_lanes)
+    caches = _stored_caches(scene)
+    cache = caches.get(route_lanes)
+    if cache is None:
+        cache = _with_route_lanes(next(iter(caches.values())), route_lanes) if caches else build_cache(scene, route_lanes)
+        caches[route_lanes] = cache
+        scene.__dict__[_CACHE_KEY] = (_fingerprint(scene), caches)
+    return cache
 
 
 def clear_cache(scene: Scene) -> None:
@@ -425,15 +475,20 @@ def reference_progress(
 
 
 def reference_trajectory(
-    scene: Scene, references: np.ndarray | None = None, *, navsim_compat: bool = True
+    scene: Scene,
+    references: np.ndarray | None = None,
+    *,
+    navsim_compat: bool = True,
+    route_lanes: str = DEFAULT_ROUTE_LANES,
 ) -> PDMClosedReference:
     """The reference trajectory EP scores ``scene``'s plans against (docs/scoring.md section 4): PDM-Closed's,
-    or the one its selection picks among given ``references`` ((K, 41, 3) world-frame rear-axle poses at 10 Hz).
+    or the one its selection picks among given ``references`` ((K, 41, 3) world-frame rear-axle poses at 10 Hz),
+    with the on-route lanes of ``route_lanes`` (its starting lane, red connectors and selection scores).
 
     :return: the candidates, their tracked states and selection scores, and the choice per version
         (``choice["pdms"]``: NAVSIM v1.1's, the reference of PDMS; ``choice["epdms"]``: v2's, of EPDMS)
     """
-    cache = get_cache(scene)
+    cache = get_cache(scene, route_lanes)
     if references is None:
         return cache.variant(bool(navsim_compat)).reference
     return given_reference(cache, references, bool(navsim_compat))[0]

@@ -492,6 +492,21 @@ class MultiMask:
         self.labels = sum(m.labels.astype(np.int16) * 3**j for j, m in enumerate(masks)).astype(np.uint8)
         self.outside_code = sum(MASK_MIXED * 3**j for j in range(len(masks)))
 
+    def with_mask(self, which: int, mask: GridMask) -> MultiMask:
+        """A copy with predicate ``which`` replaced by ``mask`` (on the same raster); the others are shared."""
+        if (mask.x0, mask.y0, mask.cell, mask.nx, mask.ny) != (self.x0, self.y0, self.cell, self.nx, self.ny):
+            raise ValueError("MultiMask.with_mask: the mask must share the raster")
+        if not 0 <= which < len(self.exact):
+            raise ValueError(f"which must be in [0, {len(self.exact)}), got {which}")
+        out = object.__new__(MultiMask)
+        out.__dict__.update(self.__dict__)
+        out.exact, out.regions = list(self.exact), list(self.regions)
+        out.exact[which], out.regions[which] = mask._exact, mask.region
+        digit = 3**which
+        labels = self.labels.astype(np.int16)
+        out.labels = (labels - (labels // digit) % 3 * digit + mask.labels.astype(np.int16) * digit).astype(np.uint8)
+        return out
+
 
 class MaskBank:
     """Several :class:`MultiMask` (one per scene) queried in one vectorised call."""

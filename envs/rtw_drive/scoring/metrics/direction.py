@@ -1,7 +1,8 @@
 """DDC, driving direction compliance (docs/scoring.md section 3).
 
 At each step t >= 1 the box centre's displacement since step t - 1 counts if at step t the centre lies in
-no on-route lane or lane-connector polygon (each polygon tested on its own, strictly inside) and, for the
+no on-route lane or lane-connector polygon (:mod:`rtw_drive.scoring.route_lanes`; each polygon tested on its
+own, strictly inside) and, for the
 NAVSIM v2 rule, in no intersection polygon. The largest sum of counted displacements over steps
 t - 10 ... t (11 displacements, fewer at the start) decides: < 2 m gives 1, < 6 m gives 0.5, otherwise 0.
 EPDMS multiplies by the v2 DDC (``ddc``); NAVSIM v1.1 reports DDC with weight 0 in PDMS and without the

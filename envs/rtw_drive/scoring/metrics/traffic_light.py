@@ -1,8 +1,8 @@
 """TLC, traffic light compliance (docs/scoring.md section 3, EPDMS).
 
 TLC is 0 if at any step (t = 0 included, nothing ignored) the ego footprint intersects (touching included)
-the polygon of an on-route lane connector (its id is in ``scene.route_lane_ids``) whose light is red (state
-2) at that step; else 1. Yellow and unknown do not count. The scorer culls by distance (box centre to the
+the polygon of an on-route lane connector (:mod:`rtw_drive.scoring.route_lanes`, option ``route_lanes``) whose
+light is red (state 2) at that step; else 1. Yellow and unknown do not count. The scorer culls by distance (box centre to the
 connector's bounds, ego circumradius) and runs the exact test only where needed.
 """
 

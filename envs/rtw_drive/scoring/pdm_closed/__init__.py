@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from rtw_drive.scenes.scene import N_STATES, Scene
+from rtw_drive.scoring.route_lanes import DEFAULT_ROUTE_LANES, check_route_lanes
 
 from .forecast import Forecast, build_forecast
 from .idm import idm_step
@@ -76,6 +77,7 @@ def pdm_closed_reference(
     proposals: np.ndarray | None = None,
     pdms_ep_rule: str = "pdms",
     selection_map: SelectionMap | None = None,
+    route_lanes: str = DEFAULT_ROUTE_LANES,
 ) -> PDMClosedReference:
     """The scene's references.
 
@@ -87,11 +89,14 @@ def pdm_closed_reference(
         (K = 1: that trajectory is the reference)
     :param pdms_ep_rule: EP normalisation of the PDMS selection ("pdms": NAVSIM v1.1; "epdms": the corrected
         rule of ``navsim_compat=False``)
-    :param selection_map: the scene's :class:`SelectionMap` if already built
+    :param selection_map: the scene's :class:`SelectionMap` if already built (with the same ``route_lanes``)
+    :param route_lanes: the on-route lanes (:mod:`rtw_drive.scoring.route_lanes`) of the starting lane, the red
+        connectors of the forecast and the selection's DDC
     """
-    forecast = build_forecast(scene)
+    route_lanes = check_route_lanes(route_lanes)
+    forecast = build_forecast(scene, route_lanes)
     if proposals is None:
-        own = generate_proposals(scene, forecast)
+        own = generate_proposals(scene, forecast, route_lanes)
         poses, limit, lane = own.poses, own.speed_limit, own.starting_lane
     else:
         poses, limit, lane = check_references(proposals, "proposals"), None, None
@@ -99,7 +104,7 @@ def pdm_closed_reference(
     if len(poses) == 1:
         ones = np.ones(1)
         return PDMClosedReference(poses, states, dict.fromkeys(VERSIONS, 0), dict.fromkeys(VERSIONS, ones), limit, lane)
-    scorer = ForecastScorer(scene, states, forecast, selection_map)
+    scorer = ForecastScorer(scene, states, forecast, selection_map, route_lanes)
     scores = {
         "pdms": scorer.scores("pdms", comfort=comfort(states), ep_rule=pdms_ep_rule)["score"],
         "epdms": scorer.scores("epdms")["score"],

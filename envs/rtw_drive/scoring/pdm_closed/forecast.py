@@ -4,7 +4,8 @@ The forecast holds the objects present at t = 0 whose box centre lies within 100
 (at most the nearest 50 vehicles, 25 pedestrians, 10 cyclists and 50 static objects), each moved along its
 heading at its t = 0 speed (backwards when that speed is negative) and re-placed every 0.2 s: state ``t``
 sees the objects where they are at 0.2 * floor(t / 2) s. Static objects stay put. The on-route lane
-connectors whose light is red at t = 0 are fixed obstacles for the whole forecast.
+connectors (:mod:`rtw_drive.scoring.route_lanes`) whose light is red at t = 0 are fixed obstacles for the
+whole forecast.
 
 Objects whose box touches the ego footprint at t = 0 are *collided*: PDM-Closed never follows them and its
 selection ignores them. A red connector counts as collided only if the ego footprint lies wholly inside it.
@@ -29,6 +30,7 @@ from rtw_drive.scoring.geometry import (
     lane_polygon,
     obb_intersect,
 )
+from rtw_drive.scoring.route_lanes import DEFAULT_ROUTE_LANES, on_route_lane_ids
 
 #: Objects farther than this from the ego box centre (box centre to box centre, m) are left out.
 RADIUS = 100.0
@@ -73,8 +75,8 @@ class Forecast:
         return shapely.polygons(box_corners(c[:, 0], c[:, 1], self.heading[i], self.half_length[i], self.half_width[i]))
 
 
-def build_forecast(scene: Scene) -> Forecast:
-    """The forecast of ``scene`` at t = 0."""
+def build_forecast(scene: Scene, route_lanes: str = DEFAULT_ROUTE_LANES) -> Forecast:
+    """The forecast of ``scene`` at t = 0, with the red connectors among the on-route lanes of ``route_lanes``."""
     pose = np.asarray(scene.ego.pose, dtype=np.float64)
     ego_center = ego_box_centers(pose[None])[0]
     candidates: dict[str, list[tuple[float, int]]] = {kind: [] for kind in KIND_ORDER}
@@ -98,7 +100,7 @@ def build_forecast(scene: Scene) -> Forecast:
     velocity = np.where(is_agent[:, None], first[:, 3:4] * direction, 0.0)
     collided = obb_intersect(ego_center[0], ego_center[1], pose[2], EGO_HALF_LENGTH, EGO_HALF_WIDTH, first[:, 0],
                              first[:, 1], first[:, 2], half_length, half_width)  # fmt: skip
-    red, red_ids = _red_connectors(scene)
+    red, red_ids = _red_connectors(scene, route_lanes)
     ego_box = shapely.polygons(box_corners(ego_center[0], ego_center[1], pose[2], EGO_HALF_LENGTH, EGO_HALF_WIDTH))
     red_collided = np.array([bool(shapely.within(ego_box, poly)) for poly in red], dtype=bool)
     return Forecast(
@@ -117,9 +119,9 @@ def build_forecast(scene: Scene) -> Forecast:
     )
 
 
-def _red_connectors(scene: Scene) -> tuple[list, list[int]]:
+def _red_connectors(scene: Scene, route_lanes: str) -> tuple[list, list[int]]:
     lanes = scene.lane_by_id
-    route = set(scene.route_lane_ids)
+    route = set(on_route_lane_ids(scene, route_lanes))
     polys, ids = [], []
     for light in scene.traffic_lights:
         lane = lanes.get(light.lane_id)

@@ -41,6 +41,7 @@ import shapely.ops
 from rtw_drive.scenes.scene import N_STATES, Lane, Scene
 from rtw_drive.scenes.vehicle import EGO_LENGTH, EGO_WIDTH
 from rtw_drive.scoring.geometry import ego_box_centers, ego_corners, lane_polygon, wrap_angle
+from rtw_drive.scoring.route_lanes import DEFAULT_ROUTE_LANES, on_route_lane_ids
 
 from .forecast import Forecast, build_forecast
 from .idm import idm_step
@@ -118,12 +119,13 @@ def proposal_paths(scene: Scene) -> list[Path]:
     return [Path(xy + offset * normal, heading) for offset in LATERAL_OFFSETS]
 
 
-def starting_lane(scene: Scene) -> Lane | None:
-    """PDM-Closed's starting lane: among the on-route lanes whose polygon holds the rear axle, the one with the
+def starting_lane(scene: Scene, route_lanes: str = DEFAULT_ROUTE_LANES) -> Lane | None:
+    """PDM-Closed's starting lane: among the on-route lanes (of ``route_lanes``, in the order of
+    :func:`rtw_drive.scoring.route_lanes.on_route_lane_ids`) whose polygon holds the rear axle, the one with the
     smallest heading error (at its centreline vertex nearest the rear axle); else the first on-route lane
     whose polygon holds the ego box centre; else the on-route lane nearest the ego footprint."""
     lanes = scene.lane_by_id
-    route = [lanes[i] for i in dict.fromkeys(scene.route_lane_ids) if i in lanes]
+    route = [lanes[i] for i in on_route_lane_ids(scene, route_lanes)]
     if not route:
         return None
     pose = np.asarray(scene.ego.pose, dtype=np.float64)
@@ -152,10 +154,11 @@ def starting_lane(scene: Scene) -> Lane | None:
     return nearest
 
 
-def generate_proposals(scene: Scene, forecast: Forecast | None = None) -> Proposals:
-    """PDM-Closed's 15 proposals for ``scene`` (see the module docstring)."""
-    forecast = build_forecast(scene) if forecast is None else forecast
-    lane = starting_lane(scene)
+def generate_proposals(scene: Scene, forecast: Forecast | None = None, route_lanes: str = DEFAULT_ROUTE_LANES) -> Proposals:
+    """PDM-Closed's 15 proposals for ``scene`` (see the module docstring); ``route_lanes`` chooses the on-route
+    lanes of the starting lane and of the forecast's red connectors (when ``forecast`` is not given)."""
+    forecast = build_forecast(scene, route_lanes) if forecast is None else forecast
+    lane = starting_lane(scene, route_lanes)
     limit = DEFAULT_SPEED_LIMIT if lane is None or lane.speed_limit is None else float(lane.speed_limit)
     targets = np.asarray(SPEED_FRACTIONS) * limit
     poses = _drive(proposal_paths(scene), np.asarray(scene.ego.pose, dtype=np.float64), float(scene.ego.speed), targets,

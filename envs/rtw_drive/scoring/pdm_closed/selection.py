@@ -18,7 +18,7 @@ follow section 3 with these differences, all NAVSIM's:
   whole horizon, and a proposal touching one at any state (t = 0 included) gets TLC = 0;
 - the map tests are NAVSIM's: a footprint corner is on the drivable area when some drivable polygon holds
   it strictly; "several lanes" counts lane and connector polygons holding a corner; the centre is
-  "on route" when an on-route lane polygon (``scene.route_lane_ids``) holds it; "in an intersection" is a
+  "on route" when an on-route lane polygon (:mod:`rtw_drive.scoring.route_lanes`) holds it; "in an intersection" is a
   point strictly inside an intersection-type drivable polygon (TTC tests the rear axle, DDC and LK the
   centre).
 """
@@ -44,6 +44,7 @@ from rtw_drive.scoring.geometry import (
     relative_angle,
 )
 from rtw_drive.scoring.metrics import collision, progress
+from rtw_drive.scoring.route_lanes import DEFAULT_ROUTE_LANES, on_route_lane_ids
 from rtw_drive.scoring.tracking import HEADING, SPEED
 
 from .forecast import Forecast
@@ -71,9 +72,12 @@ class SelectionMap:
     route: shapely.LineString
 
     @classmethod
-    def from_scene(cls, scene: Scene, lane_polygons: list | np.ndarray | None = None) -> SelectionMap:
-        """The map of ``scene``; ``lane_polygons``: the polygons of ``scene.lanes`` (in that order) if already built."""
-        route_ids = set(scene.route_lane_ids)
+    def from_scene(
+        cls, scene: Scene, lane_polygons: list | np.ndarray | None = None, route_lanes: str = DEFAULT_ROUTE_LANES
+    ) -> SelectionMap:
+        """The map of ``scene``; ``lane_polygons``: the polygons of ``scene.lanes`` (in that order) if already built;
+        ``route_lanes``: which on-route lanes DDC reads."""
+        route_ids = set(on_route_lane_ids(scene, route_lanes))
         if lane_polygons is None:
             lane_polygons = [lane_polygon(lane) for lane in scene.lanes]
         lane_polys = list(lane_polygons)
@@ -244,11 +248,13 @@ class ForecastScorer:
     :param states: (P, 41, F) tracked states (fields of :mod:`rtw_drive.scoring.tracking`)
     :param forecast: the scene's forecast
     :param selection_map: the scene's :class:`SelectionMap` (built when not given)
+    :param route_lanes: the on-route lanes of the map built when ``selection_map`` is not given
     """
 
-    def __init__(self, scene: Scene, states: np.ndarray, forecast: Forecast, selection_map: SelectionMap | None = None):
+    def __init__(self, scene: Scene, states: np.ndarray, forecast: Forecast, selection_map: SelectionMap | None = None,
+                 route_lanes: str = DEFAULT_ROUTE_LANES):  # fmt: skip
         self.states = np.asarray(states, dtype=np.float64)
-        smap = SelectionMap.from_scene(scene) if selection_map is None else selection_map
+        smap = SelectionMap.from_scene(scene, route_lanes=route_lanes) if selection_map is None else selection_map
         self.forecast = forecast
         self.corners = ego_corners(self.states)
         self.centers = ego_box_centers(self.states)

@@ -9,7 +9,9 @@ slow on purpose (about a second per scene, most of it PDM-Closed's 2 x 15 propos
 :func:`rtw_drive.score` for anything else.
 
 ``navsim_compat=True`` (the default) reproduces NAVSIM's quirks (docs/scoring.md section 5.1); ``False`` gives
-the corrected rules. Modules, by section of docs/scoring.md:
+the corrected rules. ``route_lanes`` chooses the on-route lanes (section 3): ``"roadblocks"`` (the default) or
+``"listed"`` (``scene.route_lane_ids`` only, as the conformance fixtures were made). Modules, by section of
+docs/scoring.md:
 
 - :mod:`~rtw_drive.scoring.reference.constants`: the constants, as read here;
 - :mod:`~rtw_drive.scoring.reference.tracking`: section 2 (reference poses, profile fits with quirk 1, LQR,
@@ -45,7 +47,15 @@ from rtw_drive.scoring.reference.comfort import (
     history_states,
     is_comfortable,
 )
-from rtw_drive.scoring.reference.map import SceneMap, agent_polygon, ego_center, ego_corners, ego_polygon, lane_polygon
+from rtw_drive.scoring.reference.map import (
+    SceneMap,
+    agent_polygon,
+    ego_center,
+    ego_corners,
+    ego_polygon,
+    lane_polygon,
+    on_route_lane_ids,
+)
 from rtw_drive.scoring.reference.observation import Observation, forecast_observation, truth_observation
 from rtw_drive.scoring.reference.proposals import PDMClosedResult, pdm_closed, starting_lane
 from rtw_drive.scoring.reference.subscores import open_loop, score_together, trajectory_subscores
@@ -82,6 +92,7 @@ __all__ = [
     "is_comfortable",
     "lane_polygon",
     "multiplier",
+    "on_route_lane_ids",
     "open_loop",
     "pdm_closed",
     "pdms",

@@ -69,9 +69,9 @@ class _SceneContext:
     """What the plans of one scene share: the map, the scene's real future as each version sees it, the tracked
     references with their progress and multiplier, HC's past states and the human trajectory's sub-scores."""
 
-    def __init__(self, scene: Scene, navsim_compat: bool, references: References):
+    def __init__(self, scene: Scene, navsim_compat: bool, references: References, route_lanes: str = "roadblocks"):
         self.scene, self.navsim_compat = scene, navsim_compat
-        self.m = SceneMap(scene)
+        self.m = SceneMap(scene, route_lanes)
         self.obs = {v: truth_observation(scene, self.m, v) for v in VERSIONS}
         self.history = history_states(scene.ego.past_poses, scene.ego.speed, scene.ego.acceleration)
         start = ego_start(scene, navsim_compat)
@@ -121,6 +121,7 @@ def reference_score_batch(
     *,
     navsim_compat: bool = True,
     references: References = None,
+    route_lanes: str = "roadblocks",
 ) -> list[dict[str, float]]:
     """Score ego-frame plans (G, 8, 3) of one scene, each on its own (sections 2-7); what they share (the map,
     PDM-Closed's reference, the human's scores) is computed once.
@@ -135,6 +136,9 @@ def reference_score_batch(
         PDM-Closed's selection picks from (per version, against its forecast); or a mapping
         ``{"pdms": ..., "epdms": ...}`` with one such array per version. The reference is tracked from the ego
         state and scored on the scene's future like a plan
+    :param route_lanes: which lanes are on route for DDC, TLC and PDM-Closed (docs/scoring.md section 3):
+        "roadblocks" (default: the route's lanes, the same-direction lanes beside them, the connectors joining
+        them) or "listed" (``scene.route_lane_ids`` only)
     :return: per plan a flat dict: every ``rtw_drive.METRIC_KEYS`` key (``nc``, ``ttc``, ``ep`` are PDMS's, NAVSIM
         v1.1; ``ddc`` is v2's; ``epdms`` has the human filter on) and ``nc_epdms``, ``ttc_epdms``, ``ep_epdms`` (the
         EPDMS versions), ``ddc_v1_1``, ``comfort_v2`` (C2 without history), ``ec_available``,
@@ -145,7 +149,7 @@ def reference_score_batch(
         previous_plans = _check_plans(previous_plans, "previous_plans")
         if previous_plans.shape != plans.shape:
             raise ValueError(f"previous_plans must have the shape of plans {plans.shape}, got {previous_plans.shape}")
-    ctx = _SceneContext(scene, navsim_compat, references)
+    ctx = _SceneContext(scene, navsim_compat, references, route_lanes)
     results = []
     for g, plan in enumerate(plans):
         states = track_plan(scene, plan, navsim_compat)
@@ -165,6 +169,7 @@ def reference_score(
     *,
     navsim_compat: bool = True,
     references: References = None,
+    route_lanes: str = "roadblocks",
 ) -> dict[str, float]:
     """Score one ego-frame plan (8, 3) on one scene; see :func:`reference_score_batch`."""
     p = np.asarray(plan, dtype=np.float64)
@@ -176,18 +181,24 @@ def reference_score(
         if prev.shape != (N_PLAN, 3):
             raise ValueError(f"previous_plan must have shape ({N_PLAN}, 3), got {prev.shape}")
         prev = prev[None]
-    return reference_score_batch(scene, p[None], prev, navsim_compat=navsim_compat, references=references)[0]
+    return reference_score_batch(scene, p[None], prev, navsim_compat=navsim_compat, references=references,
+                                 route_lanes=route_lanes)[0]  # fmt: skip
 
 
-def reference_score_human(scene: Scene, navsim_compat: bool = True) -> dict[str, float]:
+def reference_score_human(scene: Scene, navsim_compat: bool = True, route_lanes: str = "roadblocks") -> dict[str, float]:
     """The human trajectory's own sub-scores as the EPDMS human filter reads them (section 5): nc, dac, ddc, tlc,
     ep, ttc, lk, hc and its raw progress."""
-    m = SceneMap(scene)
+    m = SceneMap(scene, route_lanes)
     return human_subscores(scene, m, truth_observation(scene, m, "epdms"), navsim_compat)
 
 
 def reference_score_states(
-    scene: Scene, states: np.ndarray, *, navsim_compat: bool = True, references: References = None
+    scene: Scene,
+    states: np.ndarray,
+    *,
+    navsim_compat: bool = True,
+    references: References = None,
+    route_lanes: str = "roadblocks",
 ) -> dict[str, float]:
     """Closed-loop scores of 41 world-frame rear-axle states used as they are, not tracked: (41, 4) ``x, y,
     heading, speed`` (the acceleration and yaw rate taken by ``np.gradient``). EC is unavailable; the other keys
@@ -200,4 +211,4 @@ def reference_score_states(
     full[:, ACCEL] = np.gradient(s[:, 3], DT)
     full[:, YAW_RATE] = np.gradient(np.unwrap(s[:, 2]), DT)
     full[:, YAW_ACCEL] = np.gradient(full[:, YAW_RATE], DT)
-    return _metrics(_SceneContext(scene, navsim_compat, references), full, None)
+    return _metrics(_SceneContext(scene, navsim_compat, references, route_lanes), full, None)

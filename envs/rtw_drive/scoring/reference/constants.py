@@ -24,6 +24,8 @@ JERK_PENALTY, CURVATURE_RATE_PENALTY, INITIAL_CURVATURE_PENALTY = 1e-4, 1e-2, 1e
 STOP_GAIN, STOP_SPEED = 0.5, 0.2
 
 # section 3: sub-scores
+#: the values of the ``route_lanes`` option (which lanes are on route), the first the default
+ROUTE_LANES = ("roadblocks", "listed")
 STOPPED_SPEED = 0.05  #: NC: ego / agent "stopped" at or below this |speed|
 AHEAD_DEG, BEHIND_DEG = 30.0, 150.0
 TTC_MOVING_SPEED = 5e-3

@@ -7,12 +7,14 @@ neither.
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import shapely
 from shapely.geometry import LineString, Point, Polygon
 
 from rtw_drive.scenes.scene import Agent, Lane, Scene
-from rtw_drive.scoring.reference.constants import CENTER_OFFSET, EGO_FRONT, EGO_REAR, EGO_WIDTH, LIGHT_RED
+from rtw_drive.scoring.reference.constants import CENTER_OFFSET, EGO_FRONT, EGO_REAR, EGO_WIDTH, LIGHT_RED, ROUTE_LANES
 
 
 # ---------------------------------------------------------------------------------------------- footprints
@@ -98,11 +100,78 @@ def lane_polygon(lane: Lane) -> Polygon:
     return poly
 
 
-def on_route_lane_ids(scene: Scene) -> list[int]:
-    """The on-route lanes and connectors (DDC, TLC, PDM-Closed's red lights and starting lane): the scene's
-    ``route_lane_ids``, in route order, which is what NAVSIM was handed as its on-route lanes in the conformance
-    fixtures (taking the lanes beside the route as well disagrees with them on lane changes)."""
-    return list(dict.fromkeys(scene.route_lane_ids))
+def check_route_lanes(route_lanes: str) -> str:
+    """``route_lanes`` if it is one of "roadblocks" and "listed" (ValueError otherwise)."""
+    if not isinstance(route_lanes, str) or route_lanes not in ROUTE_LANES:
+        raise ValueError(f"route_lanes must be one of {list(ROUTE_LANES)}, got {route_lanes!r}")
+    return route_lanes
+
+
+def _segment_at(points: list[tuple[float, float]], s: float) -> tuple[float, float]:
+    """The direction of the polyline's segment that holds arc length ``s`` (a vertex belongs to the segment
+    leaving it; beyond the end, the last segment)."""
+    travelled = 0.0
+    for (x0, y0), (x1, y1) in itertools.pairwise(points):
+        length = float(np.hypot(x1 - x0, y1 - y0))
+        if s < travelled + length:
+            return (x1 - x0, y1 - y0)
+        travelled += length
+    (x0, y0), (x1, y1) = points[-2], points[-1]
+    return (x1 - x0, y1 - y0)
+
+
+def _nearest_segment(points: list[tuple[float, float]], point: Point) -> tuple[float, float]:
+    """The direction of the polyline's segment nearest to ``point`` (the first of equally near ones)."""
+    best, best_d = None, np.inf
+    for p, q in itertools.pairwise(points):
+        d = LineString([p, q]).distance(point) if p != q else Point(p).distance(point)
+        if d < best_d:
+            best, best_d = (q[0] - p[0], q[1] - p[1]), d
+    return best
+
+
+def runs_same_way(lane: Lane, other: Lane) -> bool:
+    """Whether ``other`` runs the way ``lane`` does: at the point halfway along ``lane``'s centreline, its
+    direction and that of ``other``'s centreline segment nearest to the point make an angle below 90 degrees."""
+    mine = [(float(x), float(y)) for x, y in np.asarray(lane.centerline, dtype=np.float64)]
+    theirs = [(float(x), float(y)) for x, y in np.asarray(other.centerline, dtype=np.float64)]
+    line = LineString(mine)
+    here = _segment_at(mine, line.length / 2.0)
+    there = _nearest_segment(theirs, line.interpolate(line.length / 2.0))
+    return here[0] * there[0] + here[1] * there[1] > 0.0
+
+
+def on_route_lane_ids(scene: Scene, route_lanes: str = "roadblocks") -> list[int]:
+    """The on-route lanes and connectors (DDC, TLC, PDM-Closed's red lights and starting lane), docs/scoring.md
+    section 3. ``"listed"``: the scene's ``route_lane_ids`` (how the conformance fixtures handed scenes to
+    NAVSIM). ``"roadblocks"`` (NAVSIM's rule, every lane of the route's road sections): those, every lane joined
+    to one of the set by a left / right neighbour link and running the same way (repeated until nothing is
+    added), and the connectors with a predecessor and a successor in the set. Order: the route's lanes in route
+    order, then the others in the scene's lane order."""
+    check_route_lanes(route_lanes)
+    by_id = scene.lane_by_id
+    listed = [int(i) for i in dict.fromkeys(scene.route_lane_ids) if i in by_id]
+    if route_lanes == "listed":
+        return listed
+    inside = set(listed)
+    grew = True
+    while grew:
+        grew = False
+        for lane in scene.lanes:
+            if lane.id in inside:
+                continue
+            for member in [by_id[i] for i in inside]:
+                if lane.id in (member.left_neighbor, member.right_neighbor) and runs_same_way(member, lane):
+                    inside.add(lane.id)
+                    grew = True
+                    break
+    lanes_inside = set(inside)
+    for lane in scene.lanes:
+        if not lane.is_connector or lane.id in inside:
+            continue
+        if any(i in lanes_inside for i in lane.predecessors) and any(i in lanes_inside for i in lane.successors):
+            inside.add(lane.id)
+    return listed + [int(lane.id) for lane in scene.lanes if lane.id in inside and lane.id not in listed]
 
 
 # ---------------------------------------------------------------------------------------------- the scene's map
@@ -110,10 +179,12 @@ class SceneMap:
     """One scene's polygons, built once and shared by its plans.
 
     :param scene: the scene
+    :param route_lanes: which lanes are on route (:func:`on_route_lane_ids`): "roadblocks" (default) or "listed"
     """
 
-    def __init__(self, scene: Scene):
+    def __init__(self, scene: Scene, route_lanes: str = "roadblocks"):
         self.scene = scene
+        self.route_lanes = check_route_lanes(route_lanes)
         self.drivable: list[Polygon] = []
         self.intersections: list[Polygon] = []
         for area in scene.drivable_areas:
@@ -129,7 +200,7 @@ class SceneMap:
         for poly in self.lane_polys:
             shapely.prepare(poly)
         self.poly_by_id = {lane.id: poly for lane, poly in zip(self.lanes, self.lane_polys, strict=True)}
-        self.route_ids = on_route_lane_ids(scene)
+        self.route_ids = on_route_lane_ids(scene, route_lanes)
         self.route_polys = [self.poly_by_id[i] for i in self.route_ids]
         self.route = LineString(np.asarray(scene.route_centerline, dtype=np.float64))
         lights = {light.lane_id: light for light in scene.traffic_lights}
@@ -174,10 +245,12 @@ __all__ = [
     "SceneMap",
     "agent_polygon",
     "box_polygon",
+    "check_route_lanes",
     "ego_center",
     "ego_corners",
     "ego_polygon",
     "lane_polygon",
     "on_route_lane_ids",
     "relative_angle",
+    "runs_same_way",
 ]

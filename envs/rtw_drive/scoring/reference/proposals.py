@@ -218,12 +218,18 @@ def make_proposals(scene: Scene, m: SceneMap, obs: Observation) -> tuple[np.ndar
 
 
 def pdm_closed(scene: Scene, version: str = "pdms", navsim_compat: bool = True, proposals: np.ndarray | None = None,
-               m: SceneMap | None = None) -> PDMClosedResult:  # fmt: skip
+               m: SceneMap | None = None, route_lanes: str | None = None) -> PDMClosedResult:  # fmt: skip
     """PDM-Closed's reference for ``version`` ("pdms": v1.1 selection by PDMS; "epdms": v2, by EPDMS without EC).
 
     :param proposals: (K, 41, 3) world-frame reference poses to select among instead of PDM-Closed's own
+    :param m: the scene's map, if already built
+    :param route_lanes: which lanes are on route (starting lane, red lights, DDC): "roadblocks" or "listed";
+        None: ``m``'s, or "roadblocks" without ``m``
     """
-    m = SceneMap(scene) if m is None else m
+    if m is None:
+        m = SceneMap(scene, "roadblocks" if route_lanes is None else route_lanes)
+    elif route_lanes is not None and route_lanes != m.route_lanes:
+        raise ValueError(f"route_lanes={route_lanes!r} differs from the map's route_lanes={m.route_lanes!r}")
     obs = forecast_observation(scene, m)
     lane, limit = None, None
     if proposals is None:
