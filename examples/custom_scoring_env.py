@@ -1,7 +1,7 @@
 """Run-then-Walk on your own environment: all it needs is the metrics contract.
 
 sb3_rtw's rewards never look at the driving simulator: they read ``info["metrics"]``, a flat mapping
-with the keys of ``rtw_drive.METRIC_KEYS`` (SCORING.md section 8). Any env that scores an action and
+with the keys of ``rtw_drive.METRIC_KEYS`` (docs/scoring.md section 8). Any env that scores an action and
 fills that mapping can be trained with ``StageScheduleCallback(recipes.run_then_walk())``.
 
 Here a point robot in a corridor plans 8 waypoints (one every 0.5 s) towards the far end, past a
@@ -34,6 +34,7 @@ from gymnasium import spaces
 
 from sb3_rtw import GRPO, StageScheduleCallback, recipes
 from sb3_rtw.sft import behaviour_cloning, collect_demonstrations
+from sb3_rtw.stages import schedule_timesteps
 
 METRIC_KEYS = (
     "nc", "dac", "ddc", "tlc", "ep", "ttc", "comfort", "lk", "hc", "ec", "pdms", "epdms",
@@ -139,7 +140,9 @@ def main(timesteps: int | None = None, sft_epochs: int = 30, seed: int = 0) -> d
     total_epochs = timesteps / epoch
     # the Walk endpoint step (delta, metres) is set to this env's scale: plans here are about 25 m long
     stages = recipes.run_then_walk(run_epochs=0.6 * total_epochs, walk_epochs=0.4 * total_epochs, delta=2.0)
-    model.learn(timesteps, callback=StageScheduleCallback(stages))
+    # stages end between updates: the budget in whole updates, so that Walk runs its full length
+    total = schedule_timesteps(stages, len(env.query_seeds), model.group_size, model.batch_size)
+    model.learn(total, callback=StageScheduleCallback(stages))
     results["Run -> Walk"] = mean_metrics(model, CorridorPlanningEnv(), held_out)
     for name, metrics in results.items():
         print(f"{name:12s} " + "  ".join(f"{k} {v:.3f}" for k, v in metrics.items()))

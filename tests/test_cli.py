@@ -168,7 +168,7 @@ def test_callbacks_with_grpo(tmp_path):
 
 
 # ------------------------------------------------------------------------------------------ CLI
-def test_cli_bad_input(tmp_path):
+def test_cli_bad_input(tmp_path, capsys):
     from sb3_rtw.cli import main
     from sb3_rtw.experiments.demo import DemoConfig
     from sb3_rtw.experiments.training import train_recipe
@@ -177,11 +177,12 @@ def test_cli_bad_input(tmp_path):
         main(["demo", "--planner", "transformer"])
     with pytest.raises(SystemExit):
         main([])
-    with pytest.raises(FileNotFoundError, match=r"missing\.zip"):
-        main(["eval", str(tmp_path / "missing.zip")])
-    with pytest.raises(FileNotFoundError, match="--config"):
-        main(["train", "--recipe", "run_then_walk", "--config", str(tmp_path / "none.yaml")])
-    with pytest.raises(ValueError, match="unknown keys"):
+    # a missing file is one line on stderr and exit status 2, as argparse's own errors
+    assert main(["eval", str(tmp_path / "missing.zip")]) == 2
+    assert "missing.zip" in capsys.readouterr().err
+    assert main(["train", "--recipe", "run_then_walk", "--config", str(tmp_path / "none.yaml")]) == 2
+    assert "--config" in capsys.readouterr().err
+    with pytest.raises(ValueError, match="unknown key"):
         train_recipe({"planner": "gaussian", "learning_rte": 1e-3}, recipe="run_then_walk")
     with pytest.raises(ValueError, match="run_then_walk"):
         train_recipe({"planner": "gaussian"}, recipe="run_and_jump")

@@ -22,11 +22,15 @@ def _run(script: str, *args: str, env: dict[str, str] | None = None, timeout: in
     return proc.stdout
 
 
-def test_run_then_walk_example(tmp_path):
-    # 32 scenes x 8 plans = one update per epoch: the whole recipe (3 Run + 2 Walk epochs) runs in 5 updates
-    out = _run("run_then_walk.py", "--scenes", "32", "--out", str(tmp_path))
-    assert "stages [('run', 0), ('walk', " in out
-    assert (tmp_path / "run_end.zip").exists() and (tmp_path / "walk_end.zip").exists()
+def test_run_then_walk_example_writes_walk_end_when_an_epoch_is_not_whole_updates(tmp_path):
+    # 50 scenes, 32 queries per update: 3 Run epochs = 5 updates, 2 Walk epochs = 4 (5 x 50 x 8 steps is 7.8 updates)
+    out = _run("run_then_walk.py", "--scenes", "50", "--out", str(tmp_path))
+    from sb3_rtw.grpo import GRPO
+
+    assert "stages [('run', 0), ('walk', 1280)]" in out
+    assert (tmp_path / "run_end.zip").is_file() and (tmp_path / "walk_end.zip").is_file()
+    state = GRPO.load(str(tmp_path / "walk_end.zip"), device="cpu").schedule_state
+    assert state["done"] and state["transitions"] == [["run", 0], ["walk", 5 * 256]]
 
 
 def test_drop_in_sb3_example(tmp_path):

@@ -65,7 +65,9 @@ class SubsetEvaluator:
         return {k: 100.0 * float(np.mean(scores[k])) for k in self.KEYS if k in scores}
 
 
-def suite_table(models: Mapping[str, Any], suite: str = "navtest", n_scenes: int | None = None) -> dict[str, dict[str, float]]:
+def suite_table(
+    models: Mapping[str, Any], suite: str = "navtest", n_scenes: int | None = None, progress_bar: bool = False
+) -> dict[str, dict[str, float]]:
     """NAVSIM-format rows on a suite with :func:`rtw_drive.evaluate`: Human, Constant velocity, one per model.
 
     Each row maps the table's keys (``nc dac ep ttc comfort pdms`` as mean x 100, ``epdms`` with the human
@@ -73,7 +75,9 @@ def suite_table(models: Mapping[str, Any], suite: str = "navtest", n_scenes: int
     """
     rows: dict[str, dict[str, float]] = {}
     for i, (name, model) in enumerate(models.items()):
-        result = rtw_drive.evaluate(model, suite=suite, n_scenes=n_scenes, name=name, baselines=i == 0)
+        result = rtw_drive.evaluate(
+            model, suite=suite, n_scenes=n_scenes, name=name, baselines=i == 0, progress_bar=progress_bar
+        )
         for row_name, row in result.rows.items():
             row = dict(row)
             row["epdms_unfiltered"] = row.get("epdms", float("nan"))
@@ -82,25 +86,29 @@ def suite_table(models: Mapping[str, Any], suite: str = "navtest", n_scenes: int
     return rows
 
 
-def navtest_table(models: Mapping[str, Any], n_scenes: int | None = None) -> dict[str, dict[str, float]]:
+def navtest_table(
+    models: Mapping[str, Any], n_scenes: int | None = None, progress_bar: bool = False
+) -> dict[str, dict[str, float]]:
     """The NAVSIM-format navtest table: Human, Constant velocity and one row per model.
 
     Uses :func:`rtw_drive.evaluate` (the benchmark's own evaluation): each model's deterministic plans
     on the first ``n_scenes`` navtest scenes (all 1,024 when None).
     """
-    rows = suite_table(models, suite="navtest", n_scenes=n_scenes)
+    rows = suite_table(models, suite="navtest", n_scenes=n_scenes, progress_bar=progress_bar)
     return {name: rows[name] for name in (*TABLE_ROWS, *models) if name in rows}
 
 
 def evaluate_model(
-    path: str, suite: str = "navtest", n_scenes: int | None = None, out: str | None = None
+    path: str, suite: str = "navtest", n_scenes: int | None = None, out: str | None = None, progress_bar: bool = False
 ) -> dict[str, dict[str, float]]:
     """``sb3-rtw eval``: the NAVSIM-format table of a saved GRPO model on a suite (printed, optionally written)."""
     if not os.path.exists(path):
         raise FileNotFoundError(f"model: no such file {path!r}")
     model = GRPO.load(path, device="cpu")
     name = os.path.splitext(os.path.basename(path))[0]
-    rows = suite_table({name: model}, suite=suite, n_scenes=n_scenes)
+    if progress_bar:
+        print(f"evaluating {path} on {suite} ({n_scenes or 'all'} scenes; a scene's first scoring builds its caches)")
+    rows = suite_table({name: model}, suite=suite, n_scenes=n_scenes, progress_bar=progress_bar)
     table = markdown_table(rows)
     print(f"{suite} ({n_scenes or 'all'} scenes), mean x 100:")
     print(table)

@@ -1,9 +1,16 @@
-"""``sb3-rtw train``: a recipe's stages with GRPO on rtw_drive, configured by a YAML file (``configs/``)."""
+"""``sb3-rtw train``: a recipe's stages with GRPO on rtw_drive, configured by a YAML file (``configs/``).
+
+The config is checked against :data:`sb3_rtw.experiments.config.TRAIN_SCHEMA` before anything runs. The budget is
+:func:`sb3_rtw.stages.schedule_timesteps` (whole updates), so every stage runs its full length and every stage's
+checkpoint is written. Ctrl-C saves ``<out>/checkpoint.zip`` and ``sb3-rtw train --resume <out>`` continues the same
+stage schedule from the furthest checkpoint of the folder (:mod:`sb3_rtw.experiments.checkpoints`).
+"""
 
 from __future__ import annotations
 
+import contextlib
 import os
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping
 from typing import Any
 
 import numpy as np
@@ -11,100 +18,204 @@ import rtw_drive
 import torch as th
 
 from sb3_rtw import recipes
+from sb3_rtw.experiments.checkpoints import (
+    CHECKPOINT,
+    Interrupted,
+    PeriodicCheckpoint,
+    StopOnInterrupt,
+    graceful_interrupt,
+    latest_checkpoint,
+    no_traceback_on_interrupt,
+    stage_summary,
+)
 from sb3_rtw.experiments.common import PLANNERS, default_policy_kwargs, train_subset_env
+from sb3_rtw.experiments.config import TRAIN_SCHEMA, ConfigError, load_train_config, validate_train_config
 from sb3_rtw.experiments.evaluation import suite_table
 from sb3_rtw.experiments.plotting import markdown_table
 from sb3_rtw.grpo import GRPO
 from sb3_rtw.schedule import StageScheduleCallback
 from sb3_rtw.sft import behaviour_cloning, collect_demonstrations
+from sb3_rtw.stages import schedule_timesteps
 
-#: the keys ``sb3-rtw train`` reads from a config file (other keys are an error)
-CONFIG_KEYS = ("planner", "seed", "out", "env", "sft", "init", "recipe", "grpo", "policy_kwargs", "eval")
+#: the top-level keys of a ``sb3-rtw train`` config (the schema, :data:`~sb3_rtw.experiments.config.TRAIN_SCHEMA`)
+CONFIG_KEYS = tuple(TRAIN_SCHEMA.fields)
+#: the validated config of a run, written into its folder (what ``--resume`` reads)
+RUN_CONFIG = "config.yaml"
 
 
-def recipe_timesteps(stages: Sequence[Any], timesteps_per_epoch: int) -> int:
-    """Total timesteps of a recipe: epochs x timesteps per epoch, or the stage's own timesteps."""
-    total = 0
-    for stage in stages:
-        if getattr(stage, "timesteps", None):
-            total += int(stage.timesteps)
-        elif getattr(stage, "epochs", None):
-            total += int(np.ceil(float(stage.epochs) * timesteps_per_epoch))
-        else:
-            raise ValueError(f"stage {getattr(stage, 'name', stage)!r} has neither epochs nor timesteps")
-    return total
+@contextlib.contextmanager
+def torch_threads(threads: int | None) -> Iterator[None]:
+    """Run with ``threads`` torch intra-op threads (None: leave torch's setting), restoring it afterwards."""
+    previous = th.get_num_threads()
+    if threads is not None:
+        th.set_num_threads(int(threads))
+    try:
+        yield
+    finally:
+        th.set_num_threads(previous)
+
+
+def _write_config(path: str, config: Mapping[str, Any]) -> None:
+    import tempfile
+
+    import yaml
+
+    folder = os.path.dirname(os.path.abspath(path))
+    handle, tmp = tempfile.mkstemp(prefix=".config.", suffix=".yaml", dir=folder)
+    with os.fdopen(handle, "w") as f:
+        f.write("# the validated config of this run (sb3-rtw train --resume reads it)\n")
+        yaml.safe_dump(dict(config), f, sort_keys=False)
+    os.replace(tmp, path)
 
 
 def train_recipe(
-    config: Mapping[str, Any], recipe: str | None = None, progress_bar: bool = True, verbose: int = 1
+    config: Mapping[str, Any],
+    recipe: str | None = None,
+    progress_bar: bool = True,
+    verbose: int = 1,
+    resume: bool = False,
+    source: str | None = None,
 ) -> dict[str, Any]:
     """``sb3-rtw train``: optional SFT, then a recipe's stages with GRPO on rtw_drive, then a navtest table.
 
-    :param config: the parsed YAML config (see ``configs/*.yaml``): ``planner``, ``seed``, ``out``,
-        ``env`` (``n_envs``, ``scenes``: train seeds per epoch), ``sft`` (``scenes``, ``epochs``,
-        ``batch_size``, ``learning_rate``; omit to skip SFT), ``init`` (a model zip to start from instead),
-        ``recipe`` (``name`` and the recipe function's keyword arguments), ``grpo`` (GRPO keyword
-        arguments), ``policy_kwargs``, ``eval`` (``suite``, ``n_scenes``; omit to skip)
+    :param config: the parsed YAML config (see ``configs/*.yaml`` and :data:`~sb3_rtw.experiments.config.TRAIN_SCHEMA`):
+        ``planner``, ``seed``, ``out``, ``threads``, ``device``, ``checkpoint_every``, ``env`` (``n_envs``,
+        ``scenes``: train seeds per epoch), ``sft`` (``scenes``, ``epochs``, ``batch_size``, ``learning_rate``; omit
+        to skip SFT), ``init`` (a model zip to start from instead), ``recipe`` (``name`` and the recipe function's
+        keyword arguments), ``grpo`` (GRPO keyword arguments), ``policy_kwargs``, ``eval`` (``suite``,
+        ``n_scenes``; omit to skip)
     :param recipe: recipe name, overriding ``config["recipe"]["name"]``
-    :return: ``paths`` (checkpoints, table), ``transitions`` and ``table`` (when evaluated)
+    :param progress_bar: show progress bars (demonstrations, SFT, GRPO timesteps, evaluation)
+    :param verbose: print the phases, the stage switches and the table
+    :param resume: continue the run in ``config["out"]`` from its furthest checkpoint (same stage schedule)
+    :param source: the config's file, named in errors
+    :return: ``paths`` (checkpoints, table), ``transitions``, ``num_timesteps`` and ``table`` (when evaluated)
+    :raises ConfigError: for a config the schema refuses (before anything runs)
+    :raises Interrupted: after Ctrl-C, once the current model is saved
     """
-    unknown = sorted(set(config) - set(CONFIG_KEYS))
-    if unknown:
-        raise ValueError(f"config: unknown keys {unknown}; allowed: {list(CONFIG_KEYS)}")
-    planner = config.get("planner", "gaussian")
-    if planner not in PLANNERS:
-        raise ValueError(f"planner must be one of {sorted(PLANNERS)}, got {planner!r}")
-    seed = int(config.get("seed", 0))
-    recipe_kwargs = dict(config.get("recipe") or {})
-    name = recipe or recipe_kwargs.pop("name", None)
-    recipe_kwargs.pop("name", None)
-    if name is None:
-        raise ValueError("recipe: give --recipe NAME or recipe.name in the config")
-    stages = recipes.get_recipe(name, **recipe_kwargs)  # ValueError for an unknown name, listing the known ones
-    out = str(config.get("out", os.path.join("runs", name)))
+    config = validate_train_config(config, recipe=recipe, source=source)
+    with torch_threads(config.get("threads")):
+        return _train(config, progress_bar=progress_bar, verbose=verbose, resume=resume)
+
+
+def resume_config(folder: str) -> dict[str, Any]:
+    """The validated config of the run in ``folder`` (its ``config.yaml``), with ``out`` set to ``folder``."""
+    path = os.path.join(folder, RUN_CONFIG)
+    if not os.path.isdir(folder):
+        raise FileNotFoundError(f"--resume: no such folder {folder!r}")
+    if not os.path.exists(path):
+        raise FileNotFoundError(f"--resume: {folder!r} holds no {RUN_CONFIG} (was it written by sb3-rtw train?)")
+    config = load_train_config(path)
+    config["out"] = folder
+    return config
+
+
+def _build_model(config: Mapping[str, Any], venv: Any, out: str) -> GRPO:
+    planner, seed = config["planner"], int(config["seed"])
+    grpo_kwargs = dict(config.get("grpo") or {})
+    try:
+        if config.get("init"):
+            return GRPO.load(
+                config["init"], env=venv, seed=seed, device=config["device"], tensorboard_log=os.path.join(out, "tb"),
+                **grpo_kwargs,
+            )  # fmt: skip
+        policy_kwargs = {**default_policy_kwargs(planner), **dict(config.get("policy_kwargs") or {})}
+        return GRPO(
+            PLANNERS[planner], venv, policy_kwargs=policy_kwargs, tensorboard_log=os.path.join(out, "tb"), seed=seed,
+            device=config["device"], **grpo_kwargs,
+        )  # fmt: skip
+    except (ValueError, TypeError) as error:  # GRPO's and the policy's own checks of the config's values
+        key = "policy_kwargs" if "policy" in str(error).lower() and "grpo" not in str(error).lower() else "grpo"
+        raise ConfigError(key, str(error).splitlines()[0]) from None
+
+
+def _train(config: dict[str, Any], progress_bar: bool, verbose: int, resume: bool) -> dict[str, Any]:
+    name = config["recipe"]["name"]
+    stages = recipes.get_recipe(name, **{k: v for k, v in config["recipe"].items() if k != "name"})
+    out = str(config.get("out") or os.path.join("runs", name))
+    config["out"] = out
     os.makedirs(out, exist_ok=True)
+    seed = int(config["seed"])
     th.manual_seed(seed)
 
     env_cfg = dict(config.get("env") or {})
     train_seeds = np.asarray(rtw_drive.suite_seeds("train"))
-    rl_seeds = train_seeds[: int(env_cfg.get("scenes", len(train_seeds)))]
+    rl_seeds = train_seeds[: int(env_cfg.get("scenes") or len(train_seeds))]
     venv = train_subset_env(int(env_cfg.get("n_envs", 64)), rl_seeds)
-    grpo_kwargs = dict(config.get("grpo") or {})
     paths: dict[str, str] = {}
-    if config.get("init"):
-        model = GRPO.load(config["init"], env=venv, seed=seed, tensorboard_log=os.path.join(out, "tb"), **grpo_kwargs)
-        model.reanchor_reference()
+    stage_zips = [f"{stage.name}_end.zip" for stage in stages]
+    start = latest_checkpoint(out, ["sft.zip", *stage_zips, CHECKPOINT]) if resume else None
+    if start is not None:
+        model = GRPO.load(start, env=venv, device=config["device"], tensorboard_log=os.path.join(out, "tb"))
+        if verbose:
+            print(f"resuming {out} from {start} at timestep {model.num_timesteps}", flush=True)
     else:
-        policy_kwargs = {**default_policy_kwargs(planner), **dict(config.get("policy_kwargs") or {})}
-        model = GRPO(
-            PLANNERS[planner],
-            venv,
-            policy_kwargs=policy_kwargs,
-            tensorboard_log=os.path.join(out, "tb"),
-            seed=seed,
-            **grpo_kwargs,
-        )
-        if config.get("sft"):
+        model = _build_model(config, venv, out)
+        _write_config(os.path.join(out, RUN_CONFIG), config)
+        if config.get("sft") and not config.get("init"):
             sft = dict(config["sft"])
             demo_seeds = train_seeds[: int(sft.pop("scenes", len(train_seeds)))]
-            obs, actions = collect_demonstrations(rtw_drive.DrivingEnv(suite="train"), demo_seeds, progress_bar=progress_bar)
-            behaviour_cloning(model, obs, actions, progress_bar=progress_bar, seed=seed, **sft)
-            paths["sft"] = os.path.join(out, "sft.zip")
-            model.save(paths["sft"])
-    timesteps_per_epoch = len(rl_seeds) * model.group_size
-    total = recipe_timesteps(stages, timesteps_per_epoch)
-    schedule = StageScheduleCallback(stages, save_dir=out)
-    model.learn(total, callback=schedule, progress_bar=progress_bar, tb_log_name=name)
+            with no_traceback_on_interrupt(f"SFT (nothing saved; sb3-rtw train --resume {out} runs it again)"):
+                obs, actions = collect_demonstrations(
+                    rtw_drive.DrivingEnv(suite="train"), demo_seeds, progress_bar=progress_bar
+                )
+                n_val = max(1, len(demo_seeds) // 20)  # held out: SFT keeps its epoch of best held-out L2 (as the demo)
+                validation = (obs[:n_val], actions[:n_val])
+                behaviour_cloning(
+                    model, obs[n_val:], actions[n_val:], progress_bar=progress_bar, seed=seed, validation=validation,
+                    l2_dims=2, **sft,
+                )  # fmt: skip
+            model.save(os.path.join(out, "sft.zip"))
+    if os.path.exists(os.path.join(out, "sft.zip")):
+        paths["sft"] = os.path.join(out, "sft.zip")
+
+    total = schedule_timesteps(stages, len(rl_seeds), model.group_size, model.batch_size)
+    schedule = StageScheduleCallback(stages, save_dir=out, verbose=verbose)
+    callbacks: list[Any] = [schedule]
+    checkpoint = os.path.join(out, CHECKPOINT)
+    if config.get("checkpoint_every"):
+        callbacks.append(PeriodicCheckpoint(checkpoint, int(config["checkpoint_every"]), verbose=verbose))
+    finished = bool((model.schedule_state or {}).get("done")) and start is not None
+    with graceful_interrupt() as flag:
+        callbacks.append(StopOnInterrupt(flag))
+        if not finished:
+            resumed = start is not None and model.num_timesteps > 0
+            budget = total - model.num_timesteps if resumed else total
+            model.learn(
+                max(1, budget),
+                callback=callbacks,
+                progress_bar=progress_bar,
+                tb_log_name=name,
+                reset_num_timesteps=not resumed,
+            )
+    if flag.requested:
+        model.save(checkpoint)
+        venv.close()
+        raise Interrupted(
+            f"interrupted at timestep {model.num_timesteps} in {stage_summary(schedule)}: saved {checkpoint}; "
+            f"continue with: sb3-rtw train --resume {out}",
+            checkpoint,
+        )
     paths["final"] = os.path.join(out, "final.zip")
     model.save(paths["final"])
-    for stage in stages:
-        path = os.path.join(out, f"{stage.name}_end.zip")
+    for stage_zip in stage_zips:
+        path = os.path.join(out, stage_zip)
         if os.path.exists(path):
-            paths[f"{stage.name}_end"] = path
-    result: dict[str, Any] = {"paths": paths, "transitions": [(n, int(t)) for n, t in schedule.transitions]}
+            paths[stage_zip[: -len(".zip")]] = path
+    transitions = (model.schedule_state or {}).get("transitions", [])
+    result: dict[str, Any] = {
+        "paths": paths,
+        "transitions": [(str(n), int(t)) for n, t in transitions],
+        "num_timesteps": int(model.num_timesteps),
+        "total_timesteps": int(total),
+    }
     eval_cfg = config.get("eval")
     if eval_cfg:
-        rows = suite_table({name: model}, suite=eval_cfg.get("suite", "navtest"), n_scenes=eval_cfg.get("n_scenes"))
+        with no_traceback_on_interrupt(f"the evaluation (the checkpoints are saved; sb3-rtw train --resume {out} evaluates)"):
+            rows = suite_table(
+                {name: model}, suite=eval_cfg.get("suite", "navtest"), n_scenes=eval_cfg.get("n_scenes"),
+                progress_bar=progress_bar,
+            )  # fmt: skip
         paths["table"] = os.path.join(out, "table.md")
         with open(paths["table"], "w") as f:
             f.write(markdown_table(rows))

@@ -1,0 +1,190 @@
+"""Interrupting and resuming ``sb3-rtw train`` and ``sb3-rtw demo``: Ctrl-C, periodic checkpoints, ``--resume DIR``.
+
+- :func:`graceful_interrupt`: while training, the first Ctrl-C (SIGINT) asks training to stop at the next env step
+  (:class:`StopOnInterrupt` returns False there); GRPO puts the counters of the rollout it cuts short back to the
+  rollout's start, so the model saved next is the state between two updates. A second Ctrl-C stops at once.
+- :class:`PeriodicCheckpoint`: ``<out>/checkpoint.zip`` every ``every`` timesteps (saved atomically, between updates).
+- :func:`latest_checkpoint`: which of a run folder's zips is the furthest along (``num_timesteps``, read from the zip
+  without loading it), so that ``--resume DIR`` continues from it with the same stage schedule (the schedule's state
+  is saved in every GRPO zip).
+- :class:`Interrupted`: what the experiments raise after saving, with the one line the CLI prints.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import signal
+import sys
+import tempfile
+import threading
+import zipfile
+from collections.abc import Callable, Iterator, Sequence
+from typing import Any
+
+from stable_baselines3.common.callbacks import BaseCallback
+
+#: the file name of the periodic and Ctrl-C checkpoints in a run folder
+CHECKPOINT = "checkpoint.zip"
+#: exit status of a run stopped by Ctrl-C (128 + SIGINT, as shells report it)
+EXIT_INTERRUPTED = 130
+
+
+class Interrupted(Exception):
+    """Training was stopped by Ctrl-C; the current model was saved (``checkpoint``). ``str()`` is one line."""
+
+    def __init__(self, message: str, checkpoint: str | None = None):
+        super().__init__(message)
+        self.checkpoint = checkpoint
+
+
+class InterruptFlag:
+    """Set by the first Ctrl-C while :func:`graceful_interrupt` is active."""
+
+    def __init__(self) -> None:
+        self.requested = False
+
+
+@contextlib.contextmanager
+def graceful_interrupt(message: str = "Ctrl-C: stopping after this step and saving a checkpoint (Ctrl-C again to quit now)"):
+    """Turn the first SIGINT into a request (:attr:`InterruptFlag.requested`) instead of a ``KeyboardInterrupt``.
+
+    Outside the main thread (where signal handlers cannot be set) it yields a flag that is never set.
+
+    :param message: printed to stderr at the first Ctrl-C
+    """
+    flag = InterruptFlag()
+    if threading.current_thread() is not threading.main_thread():
+        yield flag
+        return
+
+    def handler(signum: int, frame: Any) -> None:
+        if flag.requested:
+            raise KeyboardInterrupt
+        flag.requested = True
+        print(message, file=sys.stderr, flush=True)
+
+    previous = signal.signal(signal.SIGINT, handler)
+    try:
+        yield flag
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+class StopOnInterrupt(BaseCallback):
+    """Stop training at the next env step once ``flag.requested`` is set (see :func:`graceful_interrupt`)."""
+
+    def __init__(self, flag: InterruptFlag):
+        super().__init__()
+        self.flag = flag
+
+    def _on_step(self) -> bool:
+        return not self.flag.requested
+
+
+class PeriodicCheckpoint(BaseCallback):
+    """Save ``path`` every ``every`` timesteps, between two updates (at the start of a rollout).
+
+    :param path: the checkpoint file (overwritten atomically each time)
+    :param every: timesteps between two checkpoints
+    :param on_save: called after each save (e.g. to write what the run needs besides the model)
+    :param verbose: 1 prints each save
+    """
+
+    def __init__(self, path: str, every: int, on_save: Callable[[], None] | None = None, verbose: int = 0):
+        super().__init__(verbose)
+        if int(every) < 1:
+            raise ValueError(f"checkpoint every must be a positive number of timesteps, got {every!r}")
+        self.path = path
+        self.every = int(every)
+        self.on_save = on_save
+        self._next = 0
+
+    def _on_training_start(self) -> None:
+        self._next = (int(self.model.num_timesteps) // self.every + 1) * self.every
+
+    def _on_rollout_start(self) -> None:
+        if self.model.num_timesteps >= self._next:
+            self.model.save(self.path)
+            if self.on_save is not None:
+                self.on_save()
+            if self.verbose:
+                print(f"[checkpoint] {self.path} at timestep {self.model.num_timesteps}", flush=True)
+            self._next = (int(self.model.num_timesteps) // self.every + 1) * self.every
+
+    def _on_step(self) -> bool:
+        return True
+
+
+def zip_num_timesteps(path: str) -> int | None:
+    """``num_timesteps`` of an SB3 model zip, read from its ``data`` entry (None if unreadable)."""
+    try:
+        with zipfile.ZipFile(path) as archive:
+            return int(json.loads(archive.read("data"))["num_timesteps"])
+    except (OSError, KeyError, ValueError, zipfile.BadZipFile):
+        return None
+
+
+def latest_checkpoint(folder: str, names: Sequence[str]) -> str | None:
+    """The zip among ``folder/<name>`` furthest along (largest ``num_timesteps``; on a tie the later in ``names``).
+
+    :param folder: the run folder
+    :param names: candidate file names, in order of preference on a tie (e.g. ``sft.zip``, stage ends, checkpoint)
+    """
+    best, best_steps = None, -1
+    for name in names:
+        path = os.path.join(folder, name)
+        steps = zip_num_timesteps(path) if os.path.exists(path) else None
+        if steps is not None and steps >= best_steps:
+            best, best_steps = path, steps
+    return best
+
+
+def write_json(path: str, data: Any) -> None:
+    """Write ``data`` as JSON atomically (a temporary file in the same folder, then ``os.replace``)."""
+    folder = os.path.dirname(os.path.abspath(path))
+    os.makedirs(folder, exist_ok=True)
+    handle, tmp = tempfile.mkstemp(prefix=f".{os.path.basename(path)}.", dir=folder)
+    try:
+        with os.fdopen(handle, "w") as f:
+            json.dump(data, f, indent=2, default=float)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+        raise
+
+
+def stage_summary(schedule: Any) -> str:
+    """Where a stage schedule stands, for the interrupt message: ``stage 'walk' (2 of 2, 40 %)``."""
+    try:
+        progress, index, n = schedule._stage_progress(), schedule.stage_index, len(schedule.stages)
+        return f"stage {schedule.current_stage.name!r} ({index + 1} of {n}, {100 * progress:.0f} %)"
+    except (AttributeError, KeyError, IndexError, ZeroDivisionError):
+        return "the stage schedule"
+
+
+@contextlib.contextmanager
+def no_traceback_on_interrupt(what: str) -> Iterator[None]:
+    """Turn a ``KeyboardInterrupt`` (a Ctrl-C outside training, or a second one) into :class:`Interrupted`."""
+    try:
+        yield
+    except KeyboardInterrupt:
+        raise Interrupted(f"interrupted during {what}") from None
+
+
+__all__ = [
+    "CHECKPOINT",
+    "EXIT_INTERRUPTED",
+    "InterruptFlag",
+    "Interrupted",
+    "PeriodicCheckpoint",
+    "StopOnInterrupt",
+    "graceful_interrupt",
+    "latest_checkpoint",
+    "no_traceback_on_interrupt",
+    "stage_summary",
+    "write_json",
+    "zip_num_timesteps",
+]
