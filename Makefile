@@ -13,7 +13,7 @@ $(PY):
 	$(PY) -m pip install --upgrade pip
 
 $(STAMP): pyproject.toml | $(PY)
-	$(PY) -m pip install -e ".[dev,commonroad]"
+	$(PY) -m pip install -e ".[dev,commonroad,ray]"
 	touch $(STAMP)
 
 install: $(STAMP)

@@ -4,7 +4,7 @@ An episode is one query: ``reset(seed)`` picks a scene and returns the planner's
 (computed from t = 0 and the past only, see :mod:`rtw_drive.observation`); ``step(plan)`` scores the
 plan with :func:`rtw_drive.score` and ends the episode (``terminated=True``). The reward is the PDMS by
 default; ``info["metrics"]`` holds every key of the metrics contract (``rtw_drive.METRIC_KEYS``,
-SCORING.md section 8) as floats, plus the scorer's extras.
+docs/scoring.md section 8) as floats, plus the scorer's extras.
 
 Action: a plan, ``Box`` of shape ``(8, 3)``, float32: poses ``(x, y, heading)`` at 0.5, 1.0, ..., 4.0 s
 in the ego's rear-axle frame at t = 0, in metres and radians. The bounds grow with the time ``t`` of
@@ -233,12 +233,20 @@ _SCORE_FLAT_TAKES_ON_INVALID: bool | None = None
 
 
 def score_plans(
-    scenes: Sequence[Scene], plans: np.ndarray, scene_index: np.ndarray, bad: np.ndarray | None = None
+    scenes: Sequence[Scene],
+    plans: np.ndarray,
+    scene_index: np.ndarray,
+    bad: np.ndarray | None = None,
+    scorer: Any | None = None,
 ) -> dict[str, np.ndarray]:
     """Score flat plans ``(N, 8, 3)`` on ``scenes[scene_index]`` in one :func:`rtw_drive.scoring.score_flat` call.
 
     Plans flagged in ``bad`` (non-finite) are scored as standing still and then get 0 for every sub-score and
     aggregate (:data:`SCORE_KEYS`) and ``invalid = 1``.
+
+    :param scorer: None (the local :func:`rtw_drive.scoring.score_flat`), or an object whose
+        ``score_flat(scenes, plans, scene_index)`` is called instead (:class:`rtw_drive.Scorer`,
+        :class:`rtw_drive.distributed.RayScorer`)
     """
     global _SCORE_FLAT_TAKES_ON_INVALID
     from rtw_drive.scoring import score_flat
@@ -249,6 +257,8 @@ def score_plans(
     if bad.any():
         plans = np.where(bad[:, None, None], 0.0, plans)
     kwargs = {"on_invalid": "raise"} if _SCORE_FLAT_TAKES_ON_INVALID else {}
+    if scorer is not None:
+        score_flat, kwargs = scorer.score_flat, {}
     raw = score_flat(list(scenes), plans, np.asarray(scene_index, dtype=np.int64), **kwargs)
     n = len(plans)
     out = {k: np.asarray(v, dtype=np.float64) for k, v in raw.items() if np.ndim(v) == 1 and len(v) == n}

@@ -57,6 +57,10 @@ class DrivingVecEnv(VecEnv):
         sub-env, as ``make_vec_env`` does; plans are still scored in one batch, then each wrapped sub-env
         steps on its pre-computed result, so that wrappers see an ordinary ``DrivingEnv.step``
     :param wrapper_kwargs: keyword arguments of ``wrapper_class``
+    :param scorer: None (the local scorer), or an object whose ``score_flat(scenes, plans, scene_index)`` scores each
+        step's plans instead, e.g. :class:`rtw_drive.distributed.RayScorer` (scenes on Ray actors) or
+        :class:`rtw_drive.Scorer`; it must return what :func:`rtw_drive.scoring.score_flat` does. Copies of the env
+        share it.
     """
 
     def __init__(
@@ -70,9 +74,13 @@ class DrivingVecEnv(VecEnv):
         render_mode: str | None = None,
         wrapper_class: Callable[..., gym.Env] | None = None,
         wrapper_kwargs: dict[str, Any] | None = None,
+        scorer: Any | None = None,
     ) -> None:
         if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
             raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
+        if scorer is not None and not callable(getattr(scorer, "score_flat", None)):
+            raise ValueError(f"scorer must be None or have a score_flat(scenes, plans, scene_index) method, got {scorer!r}")
+        self.scorer = scorer
         self.store = get_store(suite, scenes)
         self._base = [
             DrivingEnv(suite=suite, obs=obs, scenes=self.store, reward=reward, on_invalid=on_invalid, render_mode=render_mode)
@@ -147,7 +155,7 @@ class DrivingVecEnv(VecEnv):
                 slot[key] = len(scenes)
                 scenes.append(env.scene)  # type: ignore[arg-type]
             index[i] = slot[key]
-        metrics = score_plans(scenes, plans, index, bad)
+        metrics = score_plans(scenes, plans, index, bad, scorer=self.scorer)
 
         rewards = np.empty(self.num_envs, dtype=np.float32)
         groups: dict[int, list[int]] = {}
@@ -222,4 +230,4 @@ class DrivingVecEnv(VecEnv):
 
     def __deepcopy__(self, memo: dict[int, Any]) -> DrivingVecEnv:
         """Copies share the (read-only) scene store; per-sub-env state is copied."""
-        return deepcopy_sharing(self, memo, self.store)
+        return deepcopy_sharing(self, memo, self.store, self.scorer)
