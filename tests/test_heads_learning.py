@@ -18,7 +18,7 @@ N_SFT, N_RL, N_EVAL = 512, 128, 128
 
 #: per head: policy alias and kwargs, GRPO learning rate and number of updates (group 8 x batch 16 each)
 HEADS = {
-    "token": ("TokenPolicy", dict(net_arch=[256, 256]), 1e-4, 8),
+    "token": ("TokenPolicy", dict(net_arch=[256, 256]), 3e-5, 3),
     "diffusion": ("DiffusionPolicy", dict(net_arch=[256, 256]), 3e-5, 4),
 }
 
@@ -59,7 +59,15 @@ def test_sft_then_grpo_raises_navtest_pdms(head, data):
 
     l2_before = l2_to_human(model, data)
     behaviour_cloning(
-        model, data["obs"], data["plans"], epochs=10, batch_size=128, learning_rate=1e-3, progress_bar=False, seed=0
+        model,
+        data["obs"],
+        data["plans"],
+        epochs=10,
+        batch_size=128,
+        learning_rate=1e-3,
+        progress_bar=False,
+        seed=0,
+        lr_schedule="constant",
     )
     l2_sft = l2_to_human(model, data)
     assert l2_sft < 0.5 * l2_before, (l2_before, l2_sft)
