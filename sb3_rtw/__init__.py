@@ -1,6 +1,6 @@
 """sb3-rtw: Run-then-Walk GRPO for Stable-Baselines3.
 
-The algorithm knows nothing of driving: rewards read only the metrics contract (SCORING.md section 8).
+The algorithm knows nothing of driving: rewards read only the metrics contract (docs/scoring.md section 8).
 The experiments that run it on rtw_drive (the ``sb3-rtw`` command) live in :mod:`sb3_rtw.experiments`.
 """
 

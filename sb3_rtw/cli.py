@@ -1,14 +1,20 @@
 """The ``sb3-rtw`` command line (also ``python -m sb3_rtw``).
 
-``sb3-rtw demo [--quick] [--planner gaussian|token|diffusion] [--out runs/demo] [--seed N]``
+``sb3-rtw demo [--quick] [--planner gaussian|token|diffusion] [--out runs/demo] [--seed N] [--resume DIR]``
     SFT -> Run -> Walk on rtw_drive with the navtest table and figures (:func:`sb3_rtw.experiments.demo.run_demo`).
-``sb3-rtw train --recipe NAME --config FILE.yaml``
+``sb3-rtw train --recipe NAME --config FILE.yaml`` (or ``sb3-rtw train --resume DIR``)
     A recipe's stages with GRPO on rtw_drive, configured by a YAML file (``configs/``;
-    :func:`sb3_rtw.experiments.training.train_recipe`).
+    :func:`sb3_rtw.experiments.training.train_recipe`), checked against its schema before anything runs.
+``sb3-rtw recipes [--quick] [--planner ...] [--seeds 0 1 2 3 4] [--epochs 5] [--baseline-epochs 10] ...``
+    Every recipe from one SFT checkpoint per seed at the same budget, with a PPO row: recipes.md, recipes.json,
+    recipes.png (:func:`sb3_rtw.experiments.recipes.run_recipes`).
 ``sb3-rtw eval MODEL.zip --suite navtest``
     The NAVSIM-format table of a saved model (:func:`sb3_rtw.experiments.evaluation.evaluate_model`).
 
-Each sub-command imports its experiment module (:mod:`sb3_rtw.experiments`) only when it runs.
+A mistake in the arguments or the config is one line on stderr naming the option or key and what it allows, with
+exit status 2 (argparse's). Ctrl-C during training saves ``<out>/checkpoint.zip``, prints one line saying how to go
+on (``--resume <out>``) and exits with status 130. Each sub-command imports its experiment module
+(:mod:`sb3_rtw.experiments`) only when it runs.
 """
 
 from __future__ import annotations
@@ -19,12 +25,16 @@ import sys
 from collections.abc import Sequence
 from typing import Any
 
+#: exit status of a usage or config error (argparse's own)
+EXIT_USAGE = 2
 
-def _build_parser() -> argparse.ArgumentParser:
+
+def build_parser() -> argparse.ArgumentParser:
+    """The ``sb3-rtw`` argument parser (the docs' tests parse every ``sb3-rtw`` line of the docs with it)."""
     from sb3_rtw.experiments.common import PLANNERS
 
     parser = argparse.ArgumentParser(prog="sb3-rtw", description="Run-then-Walk GRPO for Stable-Baselines3 on rtw_drive.")
-    sub = parser.add_subparsers(dest="command", required=True, metavar="{demo,train,eval}")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="{demo,train,recipes,eval}")
 
     demo = sub.add_parser("demo", help="SFT -> Run -> Walk on rtw_drive, with the navtest table and figures")
     demo.add_argument("--quick", action="store_true", help="tiny budget (about 2 minutes): every step runs on small subsets")
@@ -38,27 +48,139 @@ def _build_parser() -> argparse.ArgumentParser:
     demo.add_argument(
         "--threads", type=int, default=None, help="torch threads (default 1: the table is then the same on any machine)"
     )
+    demo.add_argument(
+        "--checkpoint-every",
+        type=int,
+        default=None,
+        metavar="STEPS",
+        help="also save OUT/checkpoint.zip every STEPS timesteps",
+    )
+    demo.add_argument(
+        "--resume",
+        default=None,
+        metavar="DIR",
+        help="continue the interrupted demo in DIR (its own settings; other options ignored)",
+    )
     demo.add_argument("--no-progress-bar", action="store_true", help="hide the progress bars")
 
     train = sub.add_parser("train", help="run a recipe configured by a YAML file")
     train.add_argument(
         "--recipe", default=None, help="recipe name (run_then_walk, only_run, only_walk, walk_then_run, walk_and_run)"
     )
-    train.add_argument("--config", required=True, help="YAML config (see configs/)")
+    source = train.add_mutually_exclusive_group(required=True)
+    source.add_argument("--config", help="YAML config (see configs/)")
+    source.add_argument("--resume", metavar="DIR", help="continue the interrupted run in DIR (reads DIR/config.yaml)")
     train.add_argument("--out", default=None, help="output folder (overrides the config's out)")
     train.add_argument("--seed", type=int, default=None, help="random seed (overrides the config's seed)")
+    train.add_argument("--threads", type=int, default=None, help="torch threads (overrides the config's threads)")
+    train.add_argument("--device", default=None, help="torch device: auto, cpu, cuda, ... (overrides the config's device)")
+    train.add_argument(
+        "--checkpoint-every",
+        type=int,
+        default=None,
+        metavar="STEPS",
+        help="also save OUT/checkpoint.zip every STEPS timesteps",
+    )
     train.add_argument("--no-progress-bar", action="store_true", help="hide the progress bars")
+
+    _add_recipes_parser(sub, PLANNERS)
 
     ev = sub.add_parser("eval", help="NAVSIM-format table of a saved model")
     ev.add_argument("model", help="model zip saved by GRPO")
     ev.add_argument("--suite", default="navtest", help="rtw_drive suite (train, navtest, navhard; default navtest)")
     ev.add_argument("--n-scenes", type=int, default=None, help="first N scenes of the suite (default: all)")
     ev.add_argument("--out", default=None, help="also write the markdown table to this file")
+    ev.add_argument("--no-progress-bar", action="store_true", help="hide the progress bar")
     return parser
 
 
+def _add_recipes_parser(sub: Any, planners: Any) -> None:
+    """``sb3-rtw recipes``: the options of :class:`sb3_rtw.experiments.recipes.RecipesConfig` (None: its default)."""
+    rec = sub.add_parser("recipes", help="every recipe from one SFT per seed at the same budget, with PPO: the paper's table")
+    rec.add_argument("--quick", action="store_true", help="tiny budget (under 5 minutes on 2 cores), 2 seeds")
+    rec.add_argument("--planner", choices=sorted(planners), default=None, help="planner head (default: gaussian)")
+    rec.add_argument("--seeds", type=int, nargs="+", default=None, help="seeds (default: 0 1 2 3 4)")
+    rec.add_argument("--epochs", type=float, default=None, help="total budget of every recipe in epochs (default 5)")
+    rec.add_argument("--baseline-epochs", type=float, default=None, help="also run the four baselines this long (e.g. 10)")
+    rec.add_argument("--suite", choices=("navtest", "navhard"), default=None, help="evaluation suite (default navtest)")
+    rec.add_argument("--n-scenes", type=int, default=None, help="first N scenes of the suite in the tables (default: all)")
+    rec.add_argument("--walk-reward", choices=("dac", "dac_nc", "dac_nc_ttc", "released"), default=None,
+                     help="Walk safety terms (default dac_nc, the paper's; released: the release's TTC gate)")  # fmt: skip
+    rec.add_argument("--delta", type=float, default=None, help="Walk endpoint step in metres (default 10)")
+    rec.add_argument("--eta", type=float, default=None, help="Walk endpoint decrement per step (default 0.2)")
+    rec.add_argument("--beta", type=float, default=None, help="KL weight of every stage (default 1e-3, the release's)")
+    rec.add_argument("--no-reanchor", action="store_true", help="keep the SFT policy as KL reference in every stage")
+    rec.add_argument("--no-ppo", action="store_true", help="leave out the PPO row")
+    rec.add_argument("--learning-rate", type=float, default=None, help="GRPO learning rate of every stage")
+    rec.add_argument("--threads", type=int, default=None, help="torch threads per trial (default 1)")
+    rec.add_argument("--workers", type=int, default=1, help="trials run in parallel processes (default 1)")
+    rec.add_argument("--ray", nargs="?", const="", default=None, metavar="ADDRESS",
+                     help="run the trials as Ray tasks on the cluster at ADDRESS (auto, host:6379, ray://host:10001); "
+                     "without ADDRESS: RAY_ADDRESS, else the cluster started on this machine, else a new local Ray "
+                     "(extra [ray]; docs/distributed.md)")  # fmt: skip
+    rec.add_argument("--out", default=None, help="output folder (default runs/recipes; runs/recipes_quick with --quick)")
+    rec.add_argument("--no-progress-bar", action="store_true", help="hide the progress bars")
+
+
+def recipes_config(args: argparse.Namespace) -> Any:
+    """The :class:`~sb3_rtw.experiments.recipes.RecipesConfig` of parsed ``sb3-rtw recipes`` options."""
+    from sb3_rtw.experiments.recipes import RecipesConfig
+
+    overrides: dict[str, Any] = {}
+    for name in ("planner", "epochs", "baseline_epochs", "suite", "n_scenes", "walk_reward", "delta", "eta", "beta"):
+        if getattr(args, name) is not None:
+            overrides[name] = getattr(args, name)
+    for name in ("learning_rate", "threads", "out"):
+        if getattr(args, name) is not None:
+            overrides[name] = getattr(args, name)
+    if args.seeds is not None:
+        overrides["seeds"] = tuple(args.seeds)
+    if args.no_reanchor:
+        overrides["reanchor"] = False
+    if args.no_ppo:
+        overrides["ppo"] = False
+    if args.quick:
+        overrides.setdefault("out", "runs/recipes_quick")
+    try:
+        return RecipesConfig.quick(**overrides) if args.quick else RecipesConfig(**overrides)
+    except ValueError as error:
+        from sb3_rtw.experiments.config import ConfigError
+
+        raise ConfigError("", f"bad option: {error}") from None
+
+
+def _recipes(args: argparse.Namespace) -> Any:
+    from sb3_rtw.experiments.recipes import run_recipes
+
+    config = recipes_config(args)
+    if args.workers < 1:
+        from sb3_rtw.experiments.config import ConfigError
+
+        raise ConfigError("--workers", f"must be a positive integer, got {args.workers}")
+    if args.ray is not None:
+        if args.workers != 1:
+            from sb3_rtw.experiments.config import ConfigError
+
+            raise ConfigError("--ray", "runs the trials as Ray tasks; leave out --workers")
+        from sb3_rtw.experiments.distributed import RayExecutor
+
+        with RayExecutor(args.ray or None, num_cpus=config.threads) as executor:
+            return run_recipes(config, executor=executor, progress_bar=not args.no_progress_bar)
+    if args.workers == 1:
+        return run_recipes(config, progress_bar=not args.no_progress_bar)
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    with ProcessPoolExecutor(args.workers, mp_context=multiprocessing.get_context("spawn")) as executor:
+        return run_recipes(config, executor=executor, progress_bar=not args.no_progress_bar)
+
+
+#: the parser under its former private name
+_build_parser = build_parser
+
+
 def load_config(path: str) -> dict[str, Any]:
-    """Read a YAML config of ``sb3-rtw train``."""
+    """Read a YAML config of ``sb3-rtw train`` (not yet checked against the schema; see ``load_train_config``)."""
     import yaml
 
     if not os.path.exists(path):
@@ -70,31 +192,75 @@ def load_config(path: str) -> dict[str, Any]:
     return config
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of ``sb3-rtw``; returns the exit status."""
-    args = _build_parser().parse_args(argv)
-    if args.command == "demo":
-        from sb3_rtw.experiments.demo import DemoConfig, run_demo
+def _fail(command: str, message: str, status: int) -> int:
+    print(f"sb3-rtw {command}: {message}", file=sys.stderr, flush=True)
+    return status
 
-        overrides: dict[str, Any] = dict(planner=args.planner, out=args.out, seed=args.seed)
-        for name in ("run_epochs", "walk_epochs", "rl_scenes", "walk_delta", "threads"):
-            if getattr(args, name) is not None:
-                overrides[name] = getattr(args, name)
+
+def _demo(args: argparse.Namespace) -> Any:
+    from sb3_rtw.experiments.demo import DemoConfig, run_demo
+
+    if args.resume:
+        config = DemoConfig.load(args.resume)
+        return run_demo(config, progress_bar=not args.no_progress_bar, resume=True)
+    overrides: dict[str, Any] = dict(planner=args.planner, out=args.out, seed=args.seed)
+    for name in ("run_epochs", "walk_epochs", "rl_scenes", "walk_delta", "threads", "checkpoint_every"):
+        if getattr(args, name) is not None:
+            overrides[name] = getattr(args, name)
+    try:
         config = DemoConfig.quick(**overrides) if args.quick else DemoConfig(**overrides)
-        run_demo(config, progress_bar=not args.no_progress_bar)
-    elif args.command == "train":
-        config = load_config(args.config)
-        if args.out is not None:
-            config["out"] = args.out
-        if args.seed is not None:
-            config["seed"] = args.seed
-        from sb3_rtw.experiments.training import train_recipe
+    except ValueError as error:
+        from sb3_rtw.experiments.config import ConfigError
 
-        train_recipe(config, recipe=args.recipe, progress_bar=not args.no_progress_bar)
+        raise ConfigError("", f"bad option: {error}") from None
+    return run_demo(config, progress_bar=not args.no_progress_bar)
+
+
+def _train(args: argparse.Namespace) -> Any:
+    from sb3_rtw.experiments.config import load_train_config
+    from sb3_rtw.experiments.training import resume_config, train_recipe
+
+    if args.resume:
+        config, source = resume_config(args.resume), os.path.join(args.resume, "config.yaml")
     else:
-        from sb3_rtw.experiments.evaluation import evaluate_model
+        config, source = load_train_config(args.config, recipe=args.recipe), args.config
+    for name in ("out", "seed", "threads", "device", "checkpoint_every"):
+        if getattr(args, name) is not None:
+            if args.resume and name in ("out", "seed"):
+                from sb3_rtw.experiments.config import ConfigError
 
-        evaluate_model(args.model, suite=args.suite, n_scenes=args.n_scenes, out=args.out)
+                raise ConfigError(f"--{name}", f"cannot change a resumed run (its folder and seed are in {source})")
+            config[name] = getattr(args, name)
+    return train_recipe(
+        config, recipe=args.recipe, progress_bar=not args.no_progress_bar, resume=bool(args.resume), source=source
+    )
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``sb3-rtw``; returns the exit status (0, 2 for a usage or config error, 130 after Ctrl-C)."""
+    args = build_parser().parse_args(argv)
+    from sb3_rtw.experiments.checkpoints import EXIT_INTERRUPTED, Interrupted
+    from sb3_rtw.experiments.config import ConfigError
+
+    try:
+        if args.command == "demo":
+            _demo(args)
+        elif args.command == "train":
+            _train(args)
+        elif args.command == "recipes":
+            _recipes(args)
+        else:
+            from sb3_rtw.experiments.evaluation import evaluate_model
+
+            evaluate_model(
+                args.model, suite=args.suite, n_scenes=args.n_scenes, out=args.out, progress_bar=not args.no_progress_bar
+            )
+    except (ConfigError, FileNotFoundError) as error:
+        return _fail(args.command, str(error), EXIT_USAGE)
+    except Interrupted as error:
+        return _fail(args.command, str(error), EXIT_INTERRUPTED)
+    except KeyboardInterrupt:
+        return _fail(args.command, "interrupted", EXIT_INTERRUPTED)
     return 0
 
 

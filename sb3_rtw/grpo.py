@@ -17,6 +17,8 @@ diffusion planners all train with it unchanged. See docs/grpo.md.
 from __future__ import annotations
 
 import copy
+import hashlib
+import math
 import os
 import pathlib
 import sys
@@ -30,14 +32,14 @@ import numpy as np
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.base_class import BaseAlgorithm
-from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList, ConvertCallback, ProgressBarCallback
 from stable_baselines3.common.logger import HumanOutputFormat, Logger
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
 from stable_baselines3.common.utils import FloatSchedule, obs_as_tensor, safe_mean
 from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_rtw.buffers import SCALE_REWARDS, GroupRolloutBuffer, group_advantages
-from sb3_rtw.policies import POLICY_ALIASES, PlannerPolicy
+from sb3_rtw.policies import POLICY_ALIASES, PlannerPolicy, RunWalkPolicy, resolve_optimizer_class
 from sb3_rtw.replay import REPLAY_MODES, GroupReplay, env_query_seeds, take_row, unwrap_base_vec_env
 
 SelfGRPO = TypeVar("SelfGRPO", bound="GRPO")
@@ -46,6 +48,34 @@ LOSS_TYPES = ("grpo", "bnpo", "dr_grpo")
 KL_ESTIMATORS = ("k3", "exact")
 #: log-ratios are clamped into [-MAX_LOG_RATIO, MAX_LOG_RATIO] before exp() so that it cannot overflow
 MAX_LOG_RATIO = 20.0
+#: TRL ``GRPOConfig`` and SB3 ``PPO`` keyword names that GRPO spells differently (or has no use for): the
+#: constructor names GRPO's equivalent in its error instead of a bare "unexpected keyword" (docs/grpo.md has the table)
+FOREIGN_NAMES: dict[str, str] = {
+    "num_generations": "TRL's num_generations (completions per prompt) is GRPO's group_size",
+    "epsilon": "TRL's epsilon (lower clip) is GRPO's clip_range",
+    "epsilon_high": "TRL's epsilon_high (upper clip) is GRPO's clip_range_high",
+    "num_iterations": "TRL's num_iterations (mu, passes per batch) is GRPO's n_epochs",
+    "per_device_train_batch_size": "TRL's per_device_train_batch_size (completions per optimizer step) is GRPO's "
+    "minibatch_size (env steps per optimizer step; one per episode on a one-step env)",
+    "generation_batch_size": "TRL's generation_batch_size (completions per generation) is GRPO's batch_size * group_size "
+    "(batch_size counts queries, i.e. prompts)",
+    "steps_per_generation": "TRL's steps_per_generation (optimizer steps per generation) is set here through "
+    "minibatch_size: batch_size * group_size / minibatch_size steps per pass, n_epochs passes",
+    "temperature": "GRPO has no sampling temperature: the policy's own distribution is sampled (log_std_init sets the "
+    "Gaussian's initial spread)",
+    "n_steps": "PPO's n_steps * n_envs rollout is GRPO's batch_size * group_size episodes (batch_size counts queries, "
+    "not minibatch steps)",
+    "gamma": "GRPO has no discount: an episode's (undiscounted) return is compared within its group",
+    "gae_lambda": "GRPO has no critic and no GAE: the advantage is the group-relative episode return",
+    "vf_coef": "GRPO has no critic (no value loss)",
+    "clip_range_vf": "GRPO has no critic (no value clipping)",
+    "normalize_advantage": "PPO's normalize_advantage is GRPO's scale_rewards ('group', 'batch' or 'none')",
+    "target_kl": "GRPO has no early stop on approx_kl; beta weights a KL penalty to the reference policy instead",
+    "use_sde": "GRPO has no state-dependent exploration (use_sde)",
+    "sde_sample_freq": "GRPO has no state-dependent exploration (sde_sample_freq)",
+    "rollout_buffer_class": "GRPO uses its own group rollout buffer",
+    "rollout_buffer_kwargs": "GRPO uses its own group rollout buffer",
+}
 
 
 class GRPO(BaseAlgorithm):
@@ -62,7 +92,8 @@ class GRPO(BaseAlgorithm):
     :param env: the environment to learn from (if registered in Gym, can be str)
     :param learning_rate: learning rate, constant or a schedule of the remaining progress (1 -> 0)
     :param group_size: episodes sampled per query (G >= 2)
-    :param batch_size: queries per update (so ``batch_size * group_size`` episodes per update)
+    :param batch_size: queries per update (so ``batch_size * group_size`` episodes per update); not PPO's
+        ``batch_size``, which is the minibatch (here ``minibatch_size``)
     :param n_epochs: optimisation passes over each batch (GRPO's mu)
     :param minibatch_size: env steps per gradient step; None uses the whole batch in one step
     :param clip_range: lower clipping epsilon, ratio >= 1 - clip_range (constant or schedule)
@@ -73,7 +104,8 @@ class GRPO(BaseAlgorithm):
     :param loss_type: how per-token terms are averaged: "grpo" (mean over each sample's tokens, then over
         samples), "bnpo" (sum over all tokens / token count), "dr_grpo" (sum / (minibatch_size * n_tokens), a
         constant)
-    :param scale_rewards: advantage scaling: "group" (group std), "batch" (batch std), "none" (centred only)
+    :param scale_rewards: advantage scaling: "group" (group std), "batch" (batch std), "none" (centred only);
+        TRL's booleans are accepted (True is "group", False is "none")
     :param advantage_eps: added to the std when scaling advantages
     :param max_grad_norm: gradient clipping norm (None: no clipping; the norm is logged either way)
     :param kl_estimator: the KL term of the loss: "k3" (the estimator on the sampled outputs, as in GRPO) or
@@ -87,6 +119,8 @@ class GRPO(BaseAlgorithm):
     :param seed: seed for the pseudo random generators
     :param device: device (cpu, cuda, ...) on which the code should be run ("auto": GPU if possible)
     :param _init_setup_model: whether or not to build the network at the creation of the instance
+    :param kwargs: refused with a ``TypeError``; for a TRL ``GRPOConfig`` or SB3 ``PPO`` name the error names
+        GRPO's equivalent (:data:`FOREIGN_NAMES`, docs/grpo.md)
     """
 
     policy_aliases: ClassVar[dict[str, type[PlannerPolicy]]] = POLICY_ALIASES  # type: ignore[assignment]
@@ -118,7 +152,12 @@ class GRPO(BaseAlgorithm):
         seed: int | None = None,
         device: th.device | str = "auto",
         _init_setup_model: bool = True,
+        **kwargs: Any,
     ):
+        if kwargs:
+            raise TypeError(_unexpected_keywords(kwargs))
+        if isinstance(scale_rewards, (bool, np.bool_)):  # TRL's GRPOConfig spelling
+            scale_rewards = "group" if scale_rewards else "none"
         super().__init__(
             policy=policy,
             env=env,
@@ -149,6 +188,10 @@ class GRPO(BaseAlgorithm):
             ent_coef=ent_coef,
             replay=replay,
         )
+        if _takes_noise(self.policy_class):
+            # recorded, so that a model saved before RunWalkPolicy had the option (smooth noise by default for
+            # trajectory actions) is told apart on load and keeps the independent noise it was trained with
+            self.policy_kwargs = {"noise": "auto", **self.policy_kwargs}
         self.group_size = int(group_size)
         self.batch_size = int(batch_size)
         self.n_epochs = int(n_epochs)
@@ -175,7 +218,11 @@ class GRPO(BaseAlgorithm):
         self.last_group_metrics: dict[str, np.ndarray] = {}
         self._epoch_order: np.ndarray | None = None
         self._epoch_pos = 0
-        self._query_seeds_key: tuple | None = None
+        self._query_seeds_key: str | None = None
+        #: mean episode length of the last rollout (sizes the last update of a learn() call to its budget)
+        self._episode_length_estimate = 1.0
+        #: while a rollout is collected: the model's state at its start (what a save during the rollout writes)
+        self._rollout_start: dict[str, Any] | None = None
         self._has_ref_policy: bool | None = None
         self._schedule_state_blob: bytes | None = None
         self._replay: GroupReplay | None = None
@@ -190,6 +237,8 @@ class GRPO(BaseAlgorithm):
         # on load the saved generator (restored before _setup_model) is kept, so a resumed run continues its stream
         self._rng = getattr(self, "_rng", None) or np.random.default_rng(self.seed)
 
+        if _takes_noise(self.policy_class) and "noise" not in self.policy_kwargs:  # saved before the noise option
+            self.policy_kwargs = {**self.policy_kwargs, "noise": "independent"}
         self.policy = self.policy_class(  # type: ignore[assignment]
             self.observation_space, self.action_space, self.lr_schedule, **self.policy_kwargs
         )
@@ -218,6 +267,28 @@ class GRPO(BaseAlgorithm):
         )
         self._replay = None
 
+    def reset_optimizer(
+        self, optimizer_class: type[th.optim.Optimizer] | str | None = None, optimizer_kwargs: dict[str, Any] | None = None
+    ) -> None:
+        """Give the policy a fresh optimizer (no moments, step 0), as a training run restarted from a checkpoint has.
+
+        The stage schedule calls it at the start of a stage with ``reset_optimizer=True`` (the paper's release starts
+        Walk from the merged Run checkpoint with a new optimizer). The class and its arguments default to the
+        policy's; others (e.g. ``"adamw"``, ``{"weight_decay": 0.01}``) are recorded in ``policy_kwargs``, so that
+        ``save`` / ``load`` rebuild the same optimizer.
+
+        :param optimizer_class: an optimizer class or name (:func:`sb3_rtw.policies.resolve_optimizer_class`);
+            None keeps the policy's
+        :param optimizer_kwargs: its keyword arguments without the learning rate; None keeps the policy's
+        """
+        policy = self.policy
+        cls = policy.optimizer_class if optimizer_class is None else resolve_optimizer_class(optimizer_class)
+        kwargs = dict(policy.optimizer_kwargs if optimizer_kwargs is None else optimizer_kwargs)
+        policy.optimizer_class, policy.optimizer_kwargs = cls, kwargs
+        policy.optimizer = cls(policy.parameters(), lr=self.lr_schedule(self._current_progress_remaining), **kwargs)
+        if optimizer_class is not None or optimizer_kwargs is not None:
+            self.policy_kwargs = {**self.policy_kwargs, "optimizer_class": cls, "optimizer_kwargs": kwargs}
+
     def reanchor_reference(self) -> None:
         """Make the KL reference a frozen copy of the current policy (created if there is none yet)."""
         if self.ref_policy is None:
@@ -231,7 +302,7 @@ class GRPO(BaseAlgorithm):
 
     # --------------------------------------------------------- save / load
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "ref_policy", "_replay", "rollout_buffer"]
+        return [*super()._excluded_save_params(), "ref_policy", "_replay", "rollout_buffer", "_rollout_start"]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         state_dicts = ["policy", "policy.optimizer"]
@@ -262,9 +333,16 @@ class GRPO(BaseAlgorithm):
                 if not th.isfinite(param).all():
                     raise ValueError(f"GRPO.save: refusing to save non-finite weights ({name}.{param_name} has NaN/inf)")
         self._has_ref_policy = self.ref_policy is not None
+        # A save during a rollout (a CheckpointCallback, a stage-end save, Ctrl-C) writes the state at the rollout's
+        # start: the rollout is not trained on yet, so the loaded model collects it again (same queries, same counters)
+        start = self._rollout_start
+        live = {name: getattr(self, name) for name in start["counters"]} if start is not None else {}
+        schedule_state = start.get("schedule_state", self.schedule_state) if start is not None else self.schedule_state
+        for name, value in (start["counters"] if start is not None else {}).items():
+            setattr(self, name, value)
         # SB3 stores plain attributes as JSON when it can (tuples would come back as lists): pickle the schedule
         # state into bytes, which SB3 stores with cloudpickle, so that it is restored exactly
-        self._schedule_state_blob = cloudpickle.dumps(self.schedule_state)
+        self._schedule_state_blob = cloudpickle.dumps(schedule_state)
         exclude = {*(exclude or []), "schedule_state"}
         try:
             if not isinstance(path, (str, pathlib.Path)):
@@ -283,6 +361,8 @@ class GRPO(BaseAlgorithm):
                     tmp.unlink()
         finally:
             self._schedule_state_blob = None
+            for name, value in live.items():
+                setattr(self, name, value)
 
     # ------------------------------------------------------------- rollout
     def _get_replay(self, env: VecEnv) -> GroupReplay:
@@ -293,18 +373,20 @@ class GRPO(BaseAlgorithm):
                 print(f"GRPO: group replay by {self._replay.mode}")
         return self._replay
 
-    def _next_query_seeds(self, env: VecEnv) -> np.ndarray:
-        """Seeds of the next ``batch_size`` queries: epochs over ``query_seeds`` if exposed, else random draws."""
+    def _next_query_seeds(self, env: VecEnv, n_queries: int | None = None) -> np.ndarray:
+        """Seeds of the next ``n_queries`` (default ``batch_size``) queries: epochs over ``query_seeds`` if exposed,
+        else random draws."""
+        n_queries = self.batch_size if n_queries is None else int(n_queries)
         seeds = env_query_seeds(env)
         if seeds is None:
             self._query_seeds_key = None
-            return self._rng.integers(0, 2**31 - 1, size=self.batch_size)
-        key = (len(seeds), hash(seeds.tobytes()))
+            return self._rng.integers(0, 2**31 - 1, size=n_queries)
+        key = query_seeds_key(seeds)
         if key != self._query_seeds_key:
             self._query_seeds_key = key
             self._epoch_order, self._epoch_pos = None, 0
         out: list[np.ndarray] = []
-        needed = self.batch_size
+        needed = n_queries
         while needed > 0:
             if self._epoch_order is None:
                 self._epoch_order, self._epoch_pos = self._rng.permutation(len(seeds)), 0
@@ -325,19 +407,50 @@ class GRPO(BaseAlgorithm):
         :param callback: called at every vec-env step (``on_step``) and at rollout start / end
         :return: False if a callback stopped training
         """
+        self._rollout_start = {"counters": {name: copy.deepcopy(getattr(self, name)) for name in _ROLLOUT_COUNTERS}}
+        try:
+            done = self._collect_rollouts(env, callback)
+        except BaseException:
+            self._abort_rollout()
+            raise
+        if not done:
+            self._abort_rollout()
+        self._rollout_start = None
+        return done
+
+    def _abort_rollout(self) -> None:
+        """Put the counters back to the start of a rollout that was cut short (it is not trained on, nor counted)."""
+        if self._rollout_start is not None:
+            for name, value in self._rollout_start["counters"].items():
+                setattr(self, name, value)
+            self._rollout_start = None
+
+    def _rollout_queries(self) -> int:
+        """Queries of the next rollout: ``batch_size``, or fewer for the last one of a learn() call, so that it
+        collects about the timesteps left in the budget (exactly, in whole groups, for one-step episodes)."""
+        remaining = int(getattr(self, "_total_timesteps", 0)) - int(self.num_timesteps)
+        if remaining <= 0:
+            return self.batch_size
+        per_query = self.group_size * max(1.0, float(self._episode_length_estimate))
+        return int(min(self.batch_size, max(1, math.ceil(remaining / per_query - 1e-9))))
+
+    def _collect_rollouts(self, env: VecEnv, callback: BaseCallback) -> bool:
         self.policy.set_training_mode(False)
         replay = self._get_replay(env)
         buffer = self.rollout_buffer
         buffer.reset()
         n_slots, group_size = env.num_envs, self.group_size
-        query_seeds = self._next_query_seeds(env)
-        n_episodes = self.batch_size * group_size
+        n_queries = self._rollout_queries()
+        query_seeds = self._next_query_seeds(env, n_queries)
+        n_episodes = n_queries * group_size
         episode_returns = np.zeros(n_episodes, dtype=np.float64)
         episode_lengths = np.zeros(n_episodes, dtype=np.int64)
         episode_metrics: dict[str, np.ndarray] = {}
         n_discarded = 0
 
         callback.on_rollout_start()
+        # after the callbacks' rollout-start work (a stage switch): the schedule state a save during the rollout writes
+        self._rollout_start["schedule_state"] = copy.deepcopy(self.schedule_state)  # type: ignore[index]
         replay.begin_rollout()
         for wave_start in range(0, n_episodes, n_slots):
             wave_episodes = np.arange(wave_start, min(wave_start + n_slots, n_episodes))
@@ -375,11 +488,12 @@ class GRPO(BaseAlgorithm):
                 obs = new_obs
 
         buffer.finalize()
-        group_returns = episode_returns.reshape(self.batch_size, group_size)
+        group_returns = episode_returns.reshape(n_queries, group_size)
         advantages, zero_std = group_advantages(group_returns, self.scale_rewards, self.advantage_eps)
         buffer.compute_advantages(advantages, group_size)
         self.last_group_rewards = group_returns
-        self.last_group_metrics = {key: value.reshape(self.batch_size, group_size) for key, value in episode_metrics.items()}
+        self.last_group_metrics = {key: value.reshape(n_queries, group_size) for key, value in episode_metrics.items()}
+        self._episode_length_estimate = float(np.mean(episode_lengths))
 
         self.logger.record("rollout/reward_std", float(np.mean(group_returns.std(axis=1, ddof=1))))
         self.logger.record("rollout/frac_reward_zero_std", float(np.mean(zero_std)))
@@ -496,6 +610,27 @@ class GRPO(BaseAlgorithm):
         return per_token.sum() / (nominal_samples * n_tokens)
 
     # --------------------------------------------------------------- learn
+    def _update_current_progress_remaining(self, num_timesteps: int, total_timesteps: int) -> None:
+        """SB3's progress remaining (1 -> 0), never below 0: a schedule such as ``lambda p: p * lr`` stays >= 0 even
+        when the last update of multi-step episodes overshoots the budget (a whole group always completes)."""
+        super()._update_current_progress_remaining(num_timesteps, total_timesteps)
+        self._current_progress_remaining = min(1.0, max(0.0, self._current_progress_remaining))
+
+    def _init_callback(self, callback: MaybeCallback, progress_bar: bool = False) -> BaseCallback:
+        """SB3's callback set-up, with a progress bar that counts the transitions trained on (``num_timesteps``).
+
+        SB3's bar adds ``n_envs`` per env step; GRPO discards the steps of slots whose episode already ended, so that
+        bar would reach 100 % long before the budget.
+        """
+        if isinstance(callback, list):
+            callback = CallbackList(callback)
+        if not isinstance(callback, BaseCallback):
+            callback = ConvertCallback(callback)
+        if progress_bar:
+            callback = CallbackList([callback, TimestepsProgressBar()])
+        callback.init_callback(self)
+        return callback
+
     def _setup_learn(
         self,
         total_timesteps: int,
@@ -528,7 +663,12 @@ class GRPO(BaseAlgorithm):
         reset_num_timesteps: bool = True,
         progress_bar: bool = False,
     ) -> SelfGRPO:
-        """Train for at least ``total_timesteps`` valid env transitions (whole updates, so it may overshoot).
+        """Train on ``total_timesteps`` valid env transitions.
+
+        An update trains on whole groups: the last update of the call draws only as many queries as the budget
+        still needs (``batch_size`` of them otherwise), so one-step episodes end exactly on the budget rounded up to
+        a whole group; with multi-step episodes the last group may overshoot it (its length is estimated from the
+        previous rollout), and the progress remaining given to schedules never goes below 0.
 
         :param total_timesteps: number of valid env transitions to train on
         :param callback: callback(s) called at every vec-env step
@@ -579,6 +719,46 @@ class GRPO(BaseAlgorithm):
         self.logger.dump(step=self.num_timesteps)
 
 
+class TimestepsProgressBar(ProgressBarCallback):
+    """SB3's progress bar, advanced by the model's ``num_timesteps`` (valid transitions) instead of ``n_envs`` per
+    env step, and never past the budget."""
+
+    def _on_training_start(self) -> None:
+        super()._on_training_start()
+        self._start = self._last = int(self.model.num_timesteps)
+
+    def _on_step(self) -> bool:
+        now = int(self.model.num_timesteps)
+        step = min(now, self._start + int(self.pbar.total)) - self._last
+        if step > 0:
+            self.pbar.update(step)
+            self._last += step
+        return True
+
+
+#: the counters a rollout advances before it is trained on: put back when it is cut short, and what a save
+#: during a rollout writes (so that a checkpoint never counts a rollout that no update has used)
+_ROLLOUT_COUNTERS = (
+    "num_timesteps",
+    "current_epoch",
+    "epoch_progress",
+    "_epoch_order",
+    "_epoch_pos",
+    "_query_seeds_key",
+    "_rng",
+)
+
+
+def query_seeds_key(seeds: np.ndarray) -> str:
+    """A key of a list of query seeds that is the same in every process (saved with the model).
+
+    GRPO keeps its place in the epoch order while the env's ``query_seeds`` keep this key; a digest of the
+    seeds' bytes, not Python's ``hash()``, which is salted per process and would reset the order after a load.
+    """
+    seeds = np.ascontiguousarray(np.asarray(seeds, dtype=np.int64).reshape(-1))
+    return f"{len(seeds)}:{hashlib.sha256(seeds.tobytes()).hexdigest()[:32]}"
+
+
 def _record_metrics(store: dict[str, np.ndarray], metrics: Any, episode: int, n_episodes: int) -> None:
     """Store the numeric entries of an episode's final ``info["metrics"]`` (NaN where an episode lacks a key)."""
     if not metrics:
@@ -591,6 +771,22 @@ def _record_metrics(store: dict[str, np.ndarray], metrics: Any, episode: int, n_
         if key not in store:
             store[key] = np.full(n_episodes, np.nan)
         store[key][episode] = number
+
+
+def _unexpected_keywords(kwargs: dict[str, Any]) -> str:
+    """The ``TypeError`` message for keyword arguments GRPO does not take, naming GRPO's equivalents."""
+    lines = [f"GRPO got unexpected keyword argument(s) {sorted(kwargs)}"]
+    for name in sorted(kwargs):
+        if name in FOREIGN_NAMES:
+            lines.append(f"{name}: {FOREIGN_NAMES[name]}")
+    if len(lines) > 1:
+        lines.append("see the table of PPO / TRL names in docs/grpo.md")
+    return "; ".join(lines)
+
+
+def _takes_noise(policy_class: Any) -> bool:
+    """Whether the policy class is a RunWalkPolicy (whose ``noise`` keyword GRPO records in ``policy_kwargs``)."""
+    return isinstance(policy_class, type) and issubclass(policy_class, RunWalkPolicy)
 
 
 def _check_params(**params: Any) -> None:
@@ -619,7 +815,10 @@ def _check_params(**params: Any) -> None:
     if not isinstance(params["beta"], (int, float)) or params["beta"] < 0:
         raise ValueError(f"beta must be a float >= 0 (0 keeps no reference policy), got {params['beta']!r}")
     if params["loss_type"] not in LOSS_TYPES:
-        raise ValueError(f"loss_type must be one of {LOSS_TYPES}, got {params['loss_type']!r}")
+        hint = ""
+        if params["loss_type"] in ("dapo", "cispo", "sapo", "luspo"):
+            hint = " (TRL's 'dapo' divides by the tokens of the batch: that is 'bnpo' here; see docs/grpo.md)"
+        raise ValueError(f"loss_type must be one of {LOSS_TYPES}, got {params['loss_type']!r}{hint}")
     if params["scale_rewards"] not in SCALE_REWARDS:
         raise ValueError(f"scale_rewards must be one of {SCALE_REWARDS}, got {params['scale_rewards']!r}")
     if not isinstance(params["advantage_eps"], (int, float)) or params["advantage_eps"] < 0:

@@ -6,18 +6,23 @@ Each recipe returns the list of :class:`~sb3_rtw.stages.Stage` s of one training
 recipe                 what it stands for
 =====================  ====================================================================================
 ``run_then_walk``      the paper's method: Run (PDMS reward, KL to the SFT policy), then Walk (gated safety +
-                       endpoint reward, KL re-anchored to the Run checkpoint). The defaults, 3 Run + 2 Walk
-                       epochs, are its AutoDrive-P3 setting; ``run_epochs=5, walk_epochs=1`` its ReCogDrive one.
+                       endpoint reward, KL re-anchored to the Run checkpoint, fresh optimizer). The defaults,
+                       3 Run + 2 Walk epochs, are its AutoDrive-P3 setting; ``run_epochs=5, walk_epochs=1``
+                       (with ``run_learning_rate=1e-4, walk_learning_rate=1e-6, lr_schedule="cosine"``) its
+                       ReCogDrive one.
 ``only_run``           the Run-only ablation: PDMS-reward GRPO from SFT (the usual RL fine-tuning baseline).
 ``only_walk``          the Walk-only ablation: the gated endpoint reward straight from SFT.
-``walk_then_run``      safety first, as AutoDrive-P3's original schedule: Walk sub-stages with a tight
-                       endpoint step ``delta`` that is relaxed from one sub-stage to the next, then Run.
-``walk_and_run``       one stage with the mixed reward (PDMS + normalised Walk reward), as ReCogDrive's
-                       single-stage training.
+``walk_then_run``      safety first, as AutoDrive-P3's original schedule: Walk, then Run. Our reading: the paper
+                       gives no formula for its Walk phase; here Walk runs in sub-stages whose endpoint step
+                       ``delta`` is relaxed from one to the next (tight to loose).
+``walk_and_run``       one stage with both rewards at once, as ReCogDrive's single-stage training. Our reading:
+                       the paper gives no formula for the mixture; here it is ``w_run * PDMS + w_walk * R_walk /
+                       max R_walk`` (:func:`sb3_rtw.rewards.mixed_planning_reward`).
 =====================  ====================================================================================
 
 Lengths are in epochs (passes over the env's query seeds), learning rates and KL weights default to the
 model's own (None). Look recipes up by name with :func:`get_recipe` (the CLI's ``--recipe``).
+:func:`release_grpo_kwargs` gives the GRPO settings of the paper's released training code.
 """
 
 from __future__ import annotations
@@ -27,12 +32,29 @@ import itertools
 from collections.abc import Callable, Sequence
 from typing import Any
 
+from sb3_rtw.rewards import WALK_PRESETS
 from sb3_rtw.stages import Stage
 
 
-def _run_stage(epochs: float, learning_rate: float | None, beta: float | None, lr_schedule: str) -> Stage:
+def _run_stage(
+    epochs: float,
+    learning_rate: float | None,
+    beta: float | None,
+    lr_schedule: str,
+    reanchor: bool = True,
+    reset_optimizer: bool = False,
+) -> Stage:
     """The Run stage: the PDMS reward."""
-    return Stage("run", "run", epochs=epochs, learning_rate=learning_rate, lr_schedule=lr_schedule, beta=beta)
+    return Stage(
+        "run",
+        "run",
+        epochs=epochs,
+        learning_rate=learning_rate,
+        lr_schedule=lr_schedule,
+        beta=beta,
+        reanchor=reanchor,
+        reset_optimizer=reset_optimizer,
+    )
 
 
 def _walk_stage(
@@ -45,6 +67,7 @@ def _walk_stage(
     delta: float,
     eta: float,
     reanchor: bool = True,
+    reset_optimizer: bool = False,
 ) -> Stage:
     """A Walk stage: the gated endpoint reward ``walk_reward`` with endpoint step ``delta`` and decrement ``eta``."""
     return Stage(
@@ -56,6 +79,7 @@ def _walk_stage(
         beta=beta,
         reanchor=reanchor,
         reward_kwargs={"delta": delta, "eta": eta},
+        reset_optimizer=reset_optimizer,
     )
 
 
@@ -70,12 +94,16 @@ def run_then_walk(
     run_beta: float | None = None,
     walk_beta: float | None = None,
     lr_schedule: str = "constant",
+    reanchor: bool = True,
+    reset_optimizer: bool = True,
 ) -> list[Stage]:
     """Run, then Walk: the paper's schedule.
 
     Run optimises PDMS with the SFT policy as KL reference; Walk optimises the gated reward
-    ``I_safe * (NC + DAC + R_end)`` with the Run checkpoint as KL reference (re-anchored at the switch).
-    3 + 2 epochs is the paper's AutoDrive-P3 setting, 5 + 1 its ReCogDrive setting.
+    ``I_safe * (NC + DAC + R_end)`` with the Run checkpoint as KL reference (re-anchored at the switch) and a
+    fresh optimizer, as the paper's release restarts training from the merged Run checkpoint for Walk.
+    3 + 2 epochs is the paper's AutoDrive-P3 setting; 5 + 1 with Run at learning rate 1e-4, Walk at 1e-6 and a
+    cosine decay within each stage its ReCogDrive setting (configs/recogdrive.yaml).
 
     :param run_epochs: Run length in epochs
     :param walk_epochs: Walk length in epochs
@@ -88,10 +116,24 @@ def run_then_walk(
     :param run_beta: Run's KL weight (None: the model's)
     :param walk_beta: Walk's KL weight (None: the model's)
     :param lr_schedule: ``"constant"`` or ``"cosine"`` within each stage
+    :param reanchor: anchor Walk's KL reference to the Run checkpoint (the paper); False keeps the SFT policy
+        as Walk's reference (the KL ablation)
+    :param reset_optimizer: start Walk with a fresh optimizer (the release); False carries Run's moments over
     """
     return [
         _run_stage(run_epochs, run_learning_rate, run_beta, lr_schedule),
-        _walk_stage("walk", walk_reward, walk_epochs, walk_learning_rate, walk_beta, lr_schedule, delta, eta),
+        _walk_stage(
+            "walk",
+            walk_reward,
+            walk_epochs,
+            walk_learning_rate,
+            walk_beta,
+            lr_schedule,
+            delta,
+            eta,
+            reanchor=reanchor,
+            reset_optimizer=reset_optimizer,
+        ),
     ]
 
 
@@ -145,12 +187,19 @@ def walk_then_run(
     walk_beta: float | None = None,
     run_beta: float | None = None,
     lr_schedule: str = "constant",
+    reanchor: bool = True,
+    reset_optimizer: bool = True,
 ) -> list[Stage]:
     """Safety first: Walk with a tight endpoint step relaxed over sub-stages, then Run (AutoDrive-P3's original).
 
     Sub-stage ``walk_i`` uses the endpoint step ``deltas[i]``: a small ``delta`` rewards only endpoints very
     close to the human's, a larger one relaxes that. The sub-stages form one Walk phase: by default they keep
-    the reference of the first one (``reanchor_substages=False``); Run is re-anchored to the end of Walk.
+    the reference of the first one (``reanchor_substages=False``) and its optimizer; Run is re-anchored to the
+    end of Walk and starts with a fresh optimizer, mirroring :func:`run_then_walk`.
+
+    The relaxing endpoint schedule is our reading of the paper's Walk-then-Run: the paper names the order of the
+    phases but gives no formula for how its Walk phase is shaped; ``deltas=(10.0,)`` is a single Walk stage with
+    the paper's endpoint step.
 
     :param walk_epochs: epochs per Walk sub-stage (one number for all, or one per delta)
     :param run_epochs: Run length in epochs
@@ -163,6 +212,8 @@ def walk_then_run(
     :param walk_beta: Walk's KL weight (None: the model's)
     :param run_beta: Run's KL weight (None: the model's)
     :param lr_schedule: ``"constant"`` or ``"cosine"`` within each stage
+    :param reanchor: anchor Run's KL reference to the end of Walk; False keeps the SFT policy as reference
+    :param reset_optimizer: start Run with a fresh optimizer
     """
     deltas = list(deltas)
     if not deltas:
@@ -189,7 +240,7 @@ def walk_then_run(
         )
         for i, (delta, stage_epochs) in enumerate(zip(deltas, epochs, strict=True))
     ]
-    stages.append(_run_stage(run_epochs, run_learning_rate, run_beta, lr_schedule))
+    stages.append(_run_stage(run_epochs, run_learning_rate, run_beta, lr_schedule, reanchor, reset_optimizer))
     return stages
 
 
@@ -202,8 +253,12 @@ def walk_and_run(
     learning_rate: float | None = None,
     beta: float | None = None,
     lr_schedule: str = "constant",
+    walk_reward: str = "walk",
 ) -> list[Stage]:
     """One stage with the mixed reward ``run_weight * PDMS + walk_weight * R_walk / R_walk_max`` (ReCogDrive's).
+
+    The mixture is our reading of the paper's Walk-and-Run: the paper trains on both rewards at once but gives
+    no formula; here both parts are scaled to [0, 1] and weighted (:func:`sb3_rtw.rewards.mixed_planning_reward`).
 
     :param epochs: length in epochs
     :param run_weight: weight of PDMS
@@ -213,7 +268,12 @@ def walk_and_run(
     :param learning_rate: learning rate (None: the model's)
     :param beta: KL weight (None: the model's)
     :param lr_schedule: ``"constant"`` or ``"cosine"``
+    :param walk_reward: the Walk part's safety terms and gate: ``"walk"`` or an ablation preset of
+        :data:`sb3_rtw.rewards.WALK_PRESETS`
     """
+    if walk_reward != "walk" and walk_reward not in WALK_PRESETS:
+        raise ValueError(f"walk_reward must be 'walk' or one of {sorted(WALK_PRESETS)}, got {walk_reward!r}")
+    terms = dict(WALK_PRESETS.get(walk_reward, {}))
     return [
         Stage(
             "walk_and_run",
@@ -222,9 +282,43 @@ def walk_and_run(
             learning_rate=learning_rate,
             lr_schedule=lr_schedule,
             beta=beta,
-            reward_kwargs={"run_weight": run_weight, "walk_weight": walk_weight, "delta": delta, "eta": eta},
+            reward_kwargs={"run_weight": run_weight, "walk_weight": walk_weight, "delta": delta, "eta": eta, **terms},
         )
     ]
+
+
+def release_grpo_kwargs(learning_rate: float = 1e-6, weight_decay: float = 1e-2) -> dict[str, Any]:
+    """The GRPO keyword arguments of the paper's released training (AutoDrive-P3 with Run-then-Walk, EasyR1).
+
+    The release (``rl/examples/AutoDrive/config.yaml`` of ``haha-yuki-haha/AutoDrive-P3_with_Run-then-walk``)
+    rolls out 128 queries x 8 samples and uses them for 4 optimizer steps of 32 queries each (one pass), with a
+    KL penalty of weight 1e-3 (EasyR1's ``low_var_kl``, the k3 estimator), clipping 0.2 below and 0.3 above,
+    token-mean loss aggregation, gradient-norm clipping at 1 and AdamW (betas 0.9 / 0.999, weight decay 1e-2) at a
+    constant learning rate of 1e-6 for a 3B vision-language model. Every difference that remains is listed in
+    docs/run_then_walk.md.
+
+    :param learning_rate: the learning rate (the release's 1e-6, for its 3B model; on rtw_drive it is also the rate
+        of ``configs/<recipe>.yaml`` and ``sb3-rtw recipes``, docs/run_then_walk.md)
+    :param weight_decay: AdamW's weight decay
+    :return: keyword arguments of :class:`sb3_rtw.GRPO` (``policy_kwargs`` holds the optimizer)
+    """
+    return {
+        "group_size": 8,
+        "batch_size": 128,
+        "minibatch_size": 32 * 8,
+        "n_epochs": 1,
+        "learning_rate": learning_rate,
+        "beta": 1e-3,
+        "kl_estimator": "k3",
+        "clip_range": 0.2,
+        "clip_range_high": 0.3,
+        "loss_type": "bnpo",
+        "max_grad_norm": 1.0,
+        "policy_kwargs": {
+            "optimizer_class": "adamw",
+            "optimizer_kwargs": {"betas": (0.9, 0.999), "weight_decay": weight_decay},
+        },
+    }
 
 
 #: The recipes by name (the CLI's ``--recipe``).
@@ -252,4 +346,13 @@ def get_recipe(name: str, **kwargs: Any) -> list[Stage]:
     return recipe(**kwargs)
 
 
-__all__ = ["RECIPES", "get_recipe", "only_run", "only_walk", "run_then_walk", "walk_and_run", "walk_then_run"]
+__all__ = [
+    "RECIPES",
+    "get_recipe",
+    "only_run",
+    "only_walk",
+    "release_grpo_kwargs",
+    "run_then_walk",
+    "walk_and_run",
+    "walk_then_run",
+]

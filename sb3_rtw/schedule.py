@@ -59,10 +59,18 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_rtw.rewards import DEFAULT_GATE_TERMS
-from sb3_rtw.stages import STAGE_LR_SCHEDULES, Plateau, Stage, StageLRSchedule, schedule_timesteps
+from sb3_rtw.stages import (
+    EPOCH_TOLERANCE,
+    STAGE_LR_SCHEDULES,
+    Plateau,
+    Stage,
+    StageLRSchedule,
+    schedule_timesteps,
+    stage_updates,
+)
 from sb3_rtw.wrappers import StageRewardWrapper, VecStageRewardWrapper, find_vec_stage_wrapper
 
-_EPS = 1e-9
+_EPS = EPOCH_TOLERANCE
 
 
 def _grpo_class() -> type:
@@ -444,6 +452,9 @@ class StageScheduleCallback(BaseCallback):
         else:
             self._lr_schedule = None
             model.lr_schedule = self._base_lr_schedule
+        optimizer_reset = not resumed and stage.resets_optimizer and hasattr(model, "reset_optimizer")
+        if optimizer_reset:
+            model.reset_optimizer(stage.optimizer_class, stage.optimizer_kwargs)
         self._rollout_bucket = self._epoch_index()
         if resumed:
             text = f"resumed in stage {stage.name!r} ({index}) at timestep {model.num_timesteps}"
@@ -453,6 +464,7 @@ class StageScheduleCallback(BaseCallback):
             text = (
                 f"stage {previous!r} -> {stage.name!r} ({index}) at timestep {model.num_timesteps}"
                 f"{'; KL reference re-anchored to the current policy' if reanchored else ''}"
+                f"{'; fresh optimizer' if optimizer_reset else ''}"
             )
         self.logger.record("schedule/transition", text, exclude=("stdout", "log", "json", "csv"))
         self.logger.record("schedule/stage", index)
@@ -510,6 +522,41 @@ class StageScheduleCallback(BaseCallback):
         if self._lr_schedule is not None:  # the update after this rollout uses the stage progress before it
             self._lr_schedule.progress = self._stage_progress()
 
+    def _on_training_start(self) -> None:
+        total = self.locals.get("total_timesteps")
+        self._learn_total = None if total is None else int(total)
+        needed = self._remaining_timesteps()
+        if self._learn_total is not None and needed is not None:
+            budget = self._learn_total - int(self.model.num_timesteps)
+            if budget < needed:
+                warnings.warn(
+                    f"learn() has {budget} timesteps left but the schedule needs {needed} more to finish its last stage "
+                    f"{self.stages[-1].name!r}: training will stop in the middle of a stage and "
+                    f"{self.stages[-1].name}_end.zip will not be written; pass sb3_rtw.stages.schedule_timesteps(...) "
+                    "as total_timesteps"
+                )
+
+    def _remaining_timesteps(self) -> int | None:
+        """The timesteps the schedule still needs from here, in whole updates (None if it cannot say)."""
+        model = self.model
+        seeds = env_query_seeds(model.env)
+        try:
+            episode_length = max(1, round(float(getattr(model, "_episode_length_estimate", 1.0))))
+            batch_size, rollout = int(model.batch_size), int(model.batch_size) * int(model.group_size) * episode_length
+        except (AttributeError, TypeError, ValueError):
+            return None
+        total = 0
+        for i, stage in enumerate(self.stages[self.stage_index :]):
+            epochs, timesteps = self._stage_length_epochs(stage), stage.timesteps
+            if epochs is not None and seeds is None:
+                return None
+            if i == 0:  # the current stage: what is left of it
+                epochs = None if epochs is None else epochs - self.state["elapsed_epochs"]
+                timesteps = None if timesteps is None else timesteps - self.state["elapsed_timesteps"]
+            n_seeds = 1 if seeds is None else len(seeds)
+            total += stage_updates(epochs, timesteps, n_seeds, batch_size, rollout) * rollout
+        return total
+
     def _on_step(self) -> bool:
         return not self.state["done"]
 
@@ -525,6 +572,13 @@ class StageScheduleCallback(BaseCallback):
         if not self.state["done"] and self._stage_complete():
             self.state["done"] = self.stage_index + 1 == len(self.stages)
             self._end_stage()
+        total = getattr(self, "_learn_total", None)
+        if not self.state["done"] and total is not None and int(self.model.num_timesteps) >= total:
+            warnings.warn(
+                f"learn()'s total_timesteps ({total}) ran out in stage {self.current_stage.name!r} at "
+                f"{100 * self._stage_progress():.0f} % of it: the schedule did not finish, {self.stages[-1].name}_end.zip "
+                "was not written (a later learn(..., reset_num_timesteps=False) with this callback's stages resumes it)"
+            )
 
 
 __all__ = ["STAGE_LR_SCHEDULES", "Plateau", "Stage", "StageLRSchedule", "StageScheduleCallback", "schedule_timesteps"]

@@ -18,9 +18,13 @@ from typing import Any
 
 import numpy as np
 
+from sb3_rtw.policies.base import resolve_optimizer_class
 from sb3_rtw.rewards import RewardFn, make_reward, reward_gate_terms
 
 STAGE_LR_SCHEDULES = ("constant", "cosine")
+#: a stage measured in epochs is complete once its elapsed epochs reach ``epochs - EPOCH_TOLERANCE``
+#: (the stage schedule's test and :func:`stage_updates` share it, so that budgets and stage ends agree)
+EPOCH_TOLERANCE = 1e-9
 
 
 def _check_positive(name: str, value: Any, integer: bool = False) -> None:
@@ -40,7 +44,7 @@ class Stage:
     :param name: the stage's name (also the name of its checkpoint ``<name>_end.zip``)
     :param reward: the stage reward: a registered name (``"run"``, ``"walk"``, ``"mixed"``, a preset such as
         ``"walk_released"``, or one added with :func:`sb3_rtw.rewards.register_reward`) or a callable of a
-        metrics mapping (SCORING.md section 8) returning a float
+        metrics mapping (docs/scoring.md section 8) returning a float
     :param epochs: length in passes over the env's query seeds (may be fractional)
     :param timesteps: length in env steps; with both, the stage ends at whichever comes first
     :param learning_rate: the stage's learning rate (None: the model's own schedule)
@@ -49,6 +53,13 @@ class Stage:
     :param reanchor: copy the current policy into the KL reference when this stage starts (never for the first
         stage of a schedule, whose reference is the starting checkpoint)
     :param reward_kwargs: keyword arguments of a named reward (e.g. ``{"delta": 5.0}`` for ``"walk"``)
+    :param reset_optimizer: give the policy a fresh optimizer when this stage starts (no moments, step 0:
+        ``model.reset_optimizer()``), as the paper's release does when it starts Walk from the merged Run
+        checkpoint as a new training run. Implied by ``optimizer_class`` or ``optimizer_kwargs``
+    :param optimizer_class: the optimizer from this stage on, a class or a name (``"adamw"``,
+        :func:`sb3_rtw.policies.resolve_optimizer_class`); None keeps the policy's
+    :param optimizer_kwargs: its keyword arguments without the learning rate (e.g. ``{"weight_decay": 0.01}``);
+        None keeps the policy's
     """
 
     name: str
@@ -60,6 +71,9 @@ class Stage:
     beta: float | None = None
     reanchor: bool = True
     reward_kwargs: dict[str, Any] | None = None
+    reset_optimizer: bool = False
+    optimizer_class: Any = None
+    optimizer_kwargs: dict[str, Any] | None = None
     reward_fn: RewardFn = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -80,7 +94,21 @@ class Stage:
             raise ValueError(f"Stage {self.name!r} beta must be a number >= 0 or None, got {self.beta!r}")
         if not isinstance(self.reanchor, bool):
             raise ValueError(f"Stage {self.name!r} reanchor must be True or False, got {self.reanchor!r}")
+        if not isinstance(self.reset_optimizer, bool):
+            raise ValueError(f"Stage {self.name!r} reset_optimizer must be True or False, got {self.reset_optimizer!r}")
+        if self.optimizer_class is not None:
+            try:
+                resolve_optimizer_class(self.optimizer_class)
+            except ValueError as error:
+                raise ValueError(f"Stage {self.name!r} {error}") from None
+        if self.optimizer_kwargs is not None and not isinstance(self.optimizer_kwargs, dict):
+            raise ValueError(f"Stage {self.name!r} optimizer_kwargs must be a dict or None, got {self.optimizer_kwargs!r}")
         self.reward_fn = make_reward(self.reward, **(self.reward_kwargs or {}))
+
+    @property
+    def resets_optimizer(self) -> bool:
+        """Whether the stage starts with a fresh optimizer (``reset_optimizer``, or another optimizer given)."""
+        return self.reset_optimizer or self.optimizer_class is not None or self.optimizer_kwargs is not None
 
     @property
     def gate_terms(self) -> tuple[str, ...] | None:
@@ -167,6 +195,25 @@ class StageLRSchedule:
         return f"StageLRSchedule({self.learning_rate}, {self.kind!r}, progress={self.progress:.3f})"
 
 
+def stage_updates(epochs: float | None, timesteps: int | None, n_query_seeds: int, batch_size: int, rollout: int) -> int:
+    """The GRPO updates a stage of ``epochs`` and / or ``timesteps`` lasts (whole updates, rounded up).
+
+    :param epochs: the stage's length in passes over the query seeds (None: not measured in epochs)
+    :param timesteps: the stage's length in env steps (None: not measured in timesteps)
+    :param n_query_seeds: the number of query seeds of the env
+    :param batch_size: GRPO's ``batch_size`` (queries per update)
+    :param rollout: env steps per update (``batch_size * group_size * episode_length``)
+    """
+    updates = math.inf
+    if timesteps is not None:
+        updates = math.ceil(timesteps / rollout)
+    if epochs is not None:
+        updates = min(updates, math.ceil((epochs - EPOCH_TOLERANCE) / (batch_size / n_query_seeds)))
+    if updates == math.inf:
+        raise ValueError("a stage needs epochs or timesteps")
+    return max(0, int(updates))
+
+
 def schedule_timesteps(
     stages: Sequence[Stage],
     n_query_seeds: int,
@@ -177,11 +224,14 @@ def schedule_timesteps(
 ) -> int:
     """The env steps a schedule takes with GRPO: pass it as ``learn(total_timesteps=...)``.
 
-    Stages switch between updates, so each stage lasts a whole number of updates of
-    ``batch_size * group_size`` episodes; a stage measured in epochs lasts until ``epochs`` passes over the
-    ``n_query_seeds`` query seeds are done (epochs carry over from one stage to the next). Under a
+    This is the one place a budget is computed from epochs (the demo, ``sb3-rtw train``, the examples and the
+    README use it). Stages switch between updates, so each stage lasts a whole number of updates of
+    ``batch_size * group_size`` episodes (:func:`stage_updates`, rounding up): a stage measured in epochs lasts
+    until ``epochs`` passes over the ``n_query_seeds`` query seeds are done, so ``epochs x n_query_seeds x
+    group_size`` is too short whenever ``batch_size`` does not divide the stage's queries. Under a
     :class:`Plateau` a stage may end earlier; the count is then its longest length. Training stops by itself
-    when the last stage ends, so a larger ``total_timesteps`` is harmless.
+    when the last stage ends, so a larger ``total_timesteps`` is harmless; a smaller one ends training in the
+    middle of a stage (the callback warns).
 
     :param stages: the schedule
     :param n_query_seeds: the number of query seeds of the env (``len(env.query_seeds)``)
@@ -194,19 +244,21 @@ def schedule_timesteps(
         _check_positive(name, value, integer=True)
     _check_positive("episode_length", episode_length, integer=True)
     rollout = int(batch_size) * int(group_size) * int(episode_length)
-    epochs_per_update = int(batch_size) / int(n_query_seeds)
     total = 0
     for i, stage in enumerate(stages):
-        updates = math.inf
-        if stage.timesteps is not None:
-            updates = math.ceil(stage.timesteps / rollout)
         epochs = stage.epochs
         if isinstance(switch, Plateau) and i < len(stages) - 1 and switch.max_epochs is not None:
             epochs = switch.max_epochs if epochs is None else min(epochs, switch.max_epochs)
-        if epochs is not None:
-            updates = min(updates, math.ceil(epochs / epochs_per_update - 1e-6))
-        total += int(updates) * rollout
+        total += stage_updates(epochs, stage.timesteps, int(n_query_seeds), int(batch_size), rollout) * rollout
     return total
 
 
-__all__ = ["STAGE_LR_SCHEDULES", "Plateau", "Stage", "StageLRSchedule", "schedule_timesteps"]
+__all__ = [
+    "EPOCH_TOLERANCE",
+    "STAGE_LR_SCHEDULES",
+    "Plateau",
+    "Stage",
+    "StageLRSchedule",
+    "schedule_timesteps",
+    "stage_updates",
+]

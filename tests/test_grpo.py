@@ -119,7 +119,7 @@ def _model(env, **kwargs) -> GRPO:
 def test_waves_cover_every_episode_and_groups_share_starts(n_envs: int, group_size: int, batch_size: int) -> None:
     env = make_vec_env(ScoringEnv, n_envs=n_envs, seed=0)
     model = _model(env, group_size=group_size, batch_size=batch_size)
-    model.learn(1)
+    model.learn(batch_size * group_size)  # one update (a smaller budget draws fewer queries)
     assert model.last_group_rewards.shape == (batch_size, group_size)
     seeds = model.last_group_metrics["seed"]
     assert seeds.shape == (batch_size, group_size)

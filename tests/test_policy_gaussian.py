@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pytest
 import torch as th
@@ -9,6 +11,7 @@ from gymnasium import spaces
 from stable_baselines3.common.torch_layers import CombinedExtractor, FlattenExtractor, NatureCNN
 
 from sb3_rtw.policies import POLICY_ALIASES, CnnPolicy, MultiInputPolicy, PlannerPolicy, RunWalkPolicy
+from sb3_rtw.policies.gaussian import smooth_noise_basis
 
 
 def lr(_: float) -> float:
@@ -193,3 +196,127 @@ def test_policy_save_load_roundtrip(tmp_path) -> None:
     obs = np.zeros((1, 6), np.float32)
     assert np.allclose(policy.predict(obs, deterministic=True)[0], loaded.predict(obs, deterministic=True)[0])
     assert loaded.net_arch == [16] and loaded.action_scale == "box"
+
+
+# ------------------------------------------------------------------ smooth noise (trajectory actions)
+
+PLAN_SPACE = spaces.Box(-1.0, 1.0, (8, 3), np.float32)
+
+
+def _smooth_policy(seed: int = 0, **kwargs) -> RunWalkPolicy:
+    th.manual_seed(seed)
+    policy = RunWalkPolicy(OBS_SPACE, PLAN_SPACE, lr, log_std_init=-1.0, **kwargs)
+    with th.no_grad():
+        policy.log_std.add_(0.3 * th.randn_like(policy.log_std))  # a different scale per (step, coordinate)
+    return policy
+
+
+@pytest.mark.parametrize("order", [1, 2, 3])
+def test_smooth_noise_basis(order) -> None:
+    basis = smooth_noise_basis(8, order).double()
+    assert th.equal(basis, th.tril(basis)) and (th.diagonal(basis) > 0).all()
+    assert basis[-1].norm().item() == pytest.approx(1.0)
+    ones = th.tril(th.ones(8, 8, dtype=th.float64))
+    integrator = th.linalg.matrix_power(ones, order)
+    th.testing.assert_close(basis, integrator / integrator[-1].norm())
+    with pytest.raises(ValueError, match="noise_order"):
+        smooth_noise_basis(8, 0)
+
+
+def test_noise_resolution_and_bad_input() -> None:
+    assert RunWalkPolicy(OBS_SPACE, PLAN_SPACE, lr).noise_kind == "smooth"  # "auto" on a trajectory
+    assert RunWalkPolicy(OBS_SPACE, PLAN_SPACE, lr, noise="independent").noise_kind == "independent"
+    assert RunWalkPolicy(OBS_SPACE, spaces.Box(-1, 1, (4,)), lr).noise_kind == "independent"
+    assert RunWalkPolicy(OBS_SPACE, spaces.Discrete(3), lr).noise_kind == "independent"
+    with pytest.raises(ValueError, match="noise must be one of"):
+        RunWalkPolicy(OBS_SPACE, PLAN_SPACE, lr, noise="pink")
+    with pytest.raises(ValueError, match=r"noise='smooth' needs a trajectory"):
+        RunWalkPolicy(OBS_SPACE, spaces.Box(-1, 1, (4,)), lr, noise="smooth")
+    with pytest.raises(ValueError, match="noise_order"):
+        RunWalkPolicy(OBS_SPACE, PLAN_SPACE, lr, noise_order=0)
+    with pytest.raises(TypeError, match="same head"):
+        _smooth_policy().kl(th.zeros(2, 6), th.zeros(2, 8, 3), RunWalkPolicy(OBS_SPACE, PLAN_SPACE, lr, noise="independent"))
+
+
+@pytest.mark.parametrize("order", [1, 2])
+def test_smooth_log_prob_is_the_exact_gaussian_density(order) -> None:
+    """log_prob equals the density of the full-covariance Gaussian over each coordinate's trajectory."""
+    policy = _smooth_policy(noise_order=order)
+    obs = th.randn(5, 6)
+    raw, _, log_prob = policy.sample(obs)
+    mean = policy.raw_mean(obs).double()
+    std = policy.log_std.exp().reshape(8, 3).double()
+    basis = policy.noise_basis.double()
+    expected = th.zeros(5, dtype=th.float64)
+    for d in range(3):
+        scale = basis * std[:, d]
+        gaussian = th.distributions.MultivariateNormal(mean[:, :, d], covariance_matrix=scale @ scale.T)
+        expected += gaussian.log_prob(raw[:, :, d].double())
+    th.testing.assert_close(log_prob[:, 0].double(), expected, rtol=1e-5, atol=1e-3)
+    th.testing.assert_close(policy.log_prob(obs, raw), log_prob)
+
+
+def test_smooth_entropy_kl_and_whitening_match_monte_carlo() -> None:
+    policy, other = _smooth_policy(0), _smooth_policy(1)
+    obs = th.randn(1, 6).repeat(40000, 1)
+    with th.no_grad():
+        raw, _, log_p = policy.sample(obs)
+        assert policy.entropy(obs[:1]).item() == pytest.approx(-log_p.mean().item(), rel=0.02, abs=0.1)
+        kl = policy.kl(obs[:1], raw[:1], other).item()
+        assert (log_p - other.log_prob(obs, raw)).mean().item() == pytest.approx(kl, rel=0.05)
+        assert th.allclose(policy.kl(obs[:4], raw[:4], policy), th.zeros(4, 1), atol=1e-4)
+        # the white-noise coordinates of a sample minus the mean are independent with std exp(log_std)
+        white = policy.whiten(raw - policy.raw_mean(obs))
+        th.testing.assert_close(white.std(dim=0), policy.log_std.exp(), rtol=0.03, atol=0.0)
+        corr = th.corrcoef(white[:, :6].T) - th.eye(6)
+        assert corr.abs().max() < 0.03
+
+
+def test_smooth_samples_move_less_from_step_to_step() -> None:
+    """With one scale everywhere, independent noise jumps from pose to pose; smooth noise drifts."""
+    obs = th.zeros(20000, 6)
+    spreads = {}
+    for noise in ("independent", "smooth"):
+        policy = RunWalkPolicy(OBS_SPACE, PLAN_SPACE, lr, log_std_init=-1.0, noise=noise)
+        with th.no_grad():
+            noise_part = policy.sample(obs)[0] - policy.raw_mean(obs)
+        spreads[noise] = (noise_part[:, 1:] - noise_part[:, :-1]).std().item()
+    assert spreads["smooth"] < 0.3 * spreads["independent"]
+
+
+def test_smooth_sft_loss_is_the_marginal_nll() -> None:
+    policy = _smooth_policy()
+    obs, targets = th.randn(16, 6), th.rand(16, 8, 3) * 1.6 - 0.8
+    dist = policy.distribution(obs)
+    marginal = th.distributions.Normal(policy.raw_mean(obs), dist.variance.transpose(1, 2).sqrt())
+    expected = -marginal.log_prob(policy.action_to_raw(targets)).sum(dim=(1, 2)).mean()
+    th.testing.assert_close(policy.sft_loss(obs, targets), expected)
+
+
+def test_grpo_ratio_is_one_at_update_start_with_smooth_noise() -> None:
+    from planner_checks import PlanBandit, RatioAtUpdateStart
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from sb3_rtw import GRPO
+
+    env = DummyVecEnv([PlanBandit for _ in range(4)])
+    model = GRPO("RunWalkPolicy", env, group_size=4, batch_size=4, n_epochs=2, minibatch_size=8, beta=0.04, seed=0)
+    assert model.policy.noise_kind == "smooth"
+    check = RatioAtUpdateStart()
+    model.learn(3 * 16, callback=check)
+    assert check.checked == 3
+
+
+def test_models_saved_before_the_noise_option_keep_independent_noise(tmp_path) -> None:
+    from planner_checks import PlanBandit
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from sb3_rtw import GRPO
+
+    env = DummyVecEnv([PlanBandit])
+    model = GRPO("RunWalkPolicy", env, group_size=2, batch_size=1, policy_kwargs={"net_arch": [8]})
+    assert model.policy_kwargs["noise"] == "auto" and model.policy.noise_kind == "smooth"
+    model.save(tmp_path / "new.zip")
+    assert GRPO.load(tmp_path / "new.zip").policy.noise_kind == "smooth"
+    legacy = os.path.join(os.path.dirname(__file__), "data", "legacy_models", "legacy_RunWalkPolicy.zip")
+    assert GRPO.load(legacy, device="cpu").policy.noise_kind == "independent"

@@ -107,7 +107,7 @@ def test_switch_at_timestep_and_walk_anchored_to_run_checkpoint(tmp_path):
     messages = [str(w.message) for w in record]
     assert any("a finished schedule" in m for m in messages)
     assert any("differs from the starting policy" in m for m in messages)  # its reference is still the Run anchor
-    start = 5 * ROLLOUT + 4  # the step on which the first schedule stopped training counts too
+    start = 5 * ROLLOUT  # the rollout the first schedule cut short (at its first step) is not counted
     assert again.transitions == [("run", start), ("walk", start + ROLLOUT)]
 
 

@@ -12,7 +12,7 @@ from gymnasium import spaces
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 from sb3_rtw.policies.gaussian import RunWalkPolicy
-from sb3_rtw.sft import behaviour_cloning, collect_demonstrations
+from sb3_rtw.sft import behaviour_cloning, collect_demonstrations, fit_noise_scale
 
 OBS_DIM = 6
 _W = np.random.default_rng(123).normal(size=(8 * 3, OBS_DIM)) * 0.4
@@ -149,26 +149,160 @@ def test_behaviour_cloning_bad_input():
         behaviour_cloning(model, obs, actions * 10, epochs=1, progress_bar=False)
 
 
-def test_behaviour_cloning_fits_log_std_in_closed_form():
+@pytest.mark.parametrize("noise", ["independent", "smooth"])
+def test_behaviour_cloning_fits_log_std_in_closed_form(noise):
     env = ExpertInfoEnv()
     obs, actions = collect_demonstrations(env, range(200))
-    model = _model(action_scale="box", log_std_init=0.0)
+    model = _model(action_scale="box", log_std_init=0.0, noise=noise)
     history = behaviour_cloning(model, obs, actions, epochs=5, batch_size=64, progress_bar=False)
     policy = model.policy
+    assert policy.noise_kind == noise
+    obs_t, act_t = th.as_tensor(obs), th.as_tensor(actions)
     with th.no_grad():
-        mean = policy.distribution(th.as_tensor(obs)).mean
-        rms = (policy.action_to_raw(th.as_tensor(actions)).reshape(200, -1) - mean).pow(2).mean(dim=0).sqrt()
+        white = policy.whiten(policy.action_to_raw(act_t) - policy.raw_mean(obs_t))
+        rms = white.pow(2).mean(dim=0).sqrt()
     np.testing.assert_allclose(policy.log_std.detach().numpy(), rms.log().numpy(), rtol=1e-5, atol=1e-5)
     np.testing.assert_allclose(history["log_std"], rms.log().numpy(), rtol=1e-5, atol=1e-5)
-    # the closed-form step is the maximum-likelihood one: it never raises the SFT loss
+
+    # the closed-form step is the maximum-likelihood one: it maximises the policy's exact likelihood of the targets
+    def nll() -> float:
+        with th.no_grad():
+            return -policy.log_prob(obs_t, policy.action_to_raw(act_t)).mean().item()
+
+    fitted = nll()
     with th.no_grad():
-        loss_fit = policy.sft_loss(th.as_tensor(obs), th.as_tensor(actions)).item()
         policy.log_std.add_(0.1)
-        loss_up = policy.sft_loss(th.as_tensor(obs), th.as_tensor(actions)).item()
+        up = nll()
         policy.log_std.sub_(0.2)
-        loss_down = policy.sft_loss(th.as_tensor(obs), th.as_tensor(actions)).item()
-    assert loss_fit < loss_up and loss_fit < loss_down
-    # and it can be switched off
-    model = _model(action_scale="box", log_std_init=0.0)
+        down = nll()
+    assert fitted < up and fitted < down
+    # and it can be switched off (log_std then trained by gradient on the policy's own sft_loss)
+    model = _model(action_scale="box", log_std_init=0.0, noise=noise)
     history = behaviour_cloning(model, obs, actions, epochs=1, progress_bar=False, fit_log_std=False)
     assert "log_std" not in history
+
+
+class SmallSpreadEnv(ExpertInfoEnv):
+    """The expert's last coordinate (a heading) spreads 300 times less than the others, as a plan's first headings do."""
+
+    def reset(self, *, seed=None, options=None):
+        obs, info = super().reset(seed=seed, options=options)
+        info["human_plan"] = info["human_plan"] * np.array([1.0, 1.0, 1.0 / 300.0], np.float32)
+        return obs, info
+
+
+def test_regression_scales_fit_a_coordinate_with_a_small_spread():
+    """Per-entry closed-form scales fit every entry relative to its own spread, better than one learned shared scale.
+
+    At behaviour_cloning's defaults (learning rate 1e-3 decaying over the last 30 % of the steps), one torch thread,
+    seeds 0-4, errors as a share of each entry's spread, measured while writing this test: positions 0.045-0.053
+    with the closed-form scales against 0.069-0.078 with a learned shared scale in every seed; the small-spread
+    entry 0.106-0.200 (mean 0.141) against 0.156-0.175 (mean 0.166). The small entry's fit is the noisier one
+    (seed 0 gives 0.105 with two threads, 0.200 with one), so it is compared on the mean over seeds.
+    """
+    env = SmallSpreadEnv()
+    obs, actions = collect_demonstrations(env, range(600))
+    val_obs, val_actions = collect_demonstrations(env, range(1000, 1200))
+    errors = {True: [], False: []}
+    for seed in range(5):
+        for fit in (True, False):
+            model = _model(seed=seed, action_scale="box", noise="independent")
+            behaviour_cloning(model, obs, actions, epochs=20, batch_size=64, progress_bar=False, fit_log_std=fit)
+            with th.no_grad():
+                plan = model.policy.sample(th.as_tensor(val_obs), deterministic=True)[1].numpy()
+            errors[fit].append(np.abs(plan - val_actions).mean(axis=(0, 1)) / val_actions.std(axis=(0, 1)))
+    closed, learned = np.array(errors[True]), np.array(errors[False])
+    assert np.all(closed[:, :2] < 0.8 * learned[:, :2]), (closed, learned)
+    assert closed[:, 2].mean() < 0.2 and closed[:, 2].mean() < 0.95 * learned[:, 2].mean(), (closed, learned)
+
+
+def test_behaviour_cloning_bad_selection_arguments():
+    env = ExpertInfoEnv()
+    obs, actions = collect_demonstrations(env, range(16))
+    val = (obs[:4], actions[:4])
+    cases = [
+        (dict(lr_schedule="linear"), r"lr_schedule must be one of \('cosine', 'constant', 'decay'\)"),
+        (dict(monitor="val_pdms", validation=val), r"monitor must be one of \('val_l2', 'val_loss'\)"),
+        (dict(early_stopping=0, validation=val), r"early_stopping must be None or a positive integer"),
+        (dict(early_stopping=True, validation=val), r"early_stopping must be None or a positive integer"),
+        (dict(early_stopping=2), r"early_stopping needs validation"),
+        (dict(min_delta=-1.0, validation=val), r"min_delta must be a number >= 0"),
+    ]
+    for kwargs, match in cases:
+        with pytest.raises(ValueError, match=match):
+            behaviour_cloning(_model(), obs, actions, epochs=2, progress_bar=False, **kwargs)
+
+
+def _val_l2(policy, val) -> float:
+    with th.no_grad():
+        plan = policy.sample(th.as_tensor(val[0]), deterministic=True)[1].numpy()
+    return float(np.linalg.norm(plan - val[1], axis=-1).mean())
+
+
+def test_best_held_out_epoch_is_kept_and_early_stopping():
+    env = ExpertInfoEnv()
+    obs, actions = collect_demonstrations(env, range(200))
+    val = collect_demonstrations(env, range(1000, 1050))
+    # a constant, too large learning rate: the held-out error wanders, so the best epoch is not the last one
+    kwargs = dict(epochs=12, batch_size=16, learning_rate=5e-2, lr_schedule="constant", progress_bar=False, validation=val)
+    kept = _model(seed=1, action_scale="box")
+    history = behaviour_cloning(kept, obs, actions, **kwargs)
+    best = int(np.argmin(history["val_l2"])) + 1
+    assert history["best_epoch"] == best and history["epochs_run"] == 12
+    assert _val_l2(kept.policy, val) == pytest.approx(min(history["val_l2"]), rel=1e-5)
+    last = _model(seed=1, action_scale="box")
+    history_last = behaviour_cloning(last, obs, actions, restore_best=False, **kwargs)
+    assert history_last["val_l2"] == pytest.approx(history["val_l2"])
+    assert _val_l2(last.policy, val) == pytest.approx(history["val_l2"][-1], rel=1e-5)
+    # early stopping: stops `patience` epochs after the best one, and keeps the best weights
+    stopped = _model(seed=1, action_scale="box")
+    history_stop = behaviour_cloning(stopped, obs, actions, early_stopping=1, **kwargs)
+    n = history_stop["epochs_run"]
+    assert n == history_stop["best_epoch"] + 1 and n <= 12
+    assert history_stop["val_l2"] == pytest.approx(history["val_l2"][:n])
+    assert np.all(np.diff(history_stop["val_l2"][:-1]) < 0) and history_stop["val_l2"][-1] >= history_stop["val_l2"][-2]
+    assert _val_l2(stopped.policy, val) == pytest.approx(min(history_stop["val_l2"]), rel=1e-5)
+
+
+@pytest.mark.parametrize(
+    ("kind", "at", "factor"),
+    [("decay", 0.0, 1.0), ("decay", 0.7, 1.0), ("decay", 0.85, 0.5), ("decay", 1.0, 0.0), ("cosine", 0.5, 0.5),
+     ("cosine", 1.0, 0.0), ("constant", 1.0, 1.0)],
+)  # fmt: skip
+def test_learning_rate_schedules(kind, at, factor):
+    """The learning rate the SFT optimizer uses after a share ``at`` of the minibatch steps, read from the optimizer."""
+    env = ExpertInfoEnv()
+    obs, actions = collect_demonstrations(env, range(200))
+    epochs, batch_size = 10, 20  # 10 minibatch steps per epoch, 100 in all
+    seen = []
+    original = th.optim.Adam.step
+
+    def step(self, *args, **kwargs):
+        seen.append(self.param_groups[0]["lr"])
+        return original(self, *args, **kwargs)
+
+    th.optim.Adam.step = step
+    try:
+        behaviour_cloning(
+            _model(), obs, actions, epochs=epochs, batch_size=batch_size, learning_rate=1e-3, lr_schedule=kind,
+            progress_bar=False,
+        )  # fmt: skip
+    finally:
+        th.optim.Adam.step = original
+    assert len(seen) == 100
+    lrs = np.array([*seen, seen[-1] if kind == "constant" else 0.0]) / 1e-3  # the factor after the last step
+    assert lrs[round(at * 100)] == pytest.approx(factor, abs=1e-6)
+    assert np.all(np.diff(lrs) <= 1e-9)
+
+
+def test_fit_noise_scale_is_the_maximum_likelihood_scale_and_checks_the_head():
+    env = ExpertInfoEnv()
+    obs, actions = collect_demonstrations(env, range(100))
+    model = _model(action_scale="box", log_std_init=1.0, noise="smooth")
+    values = fit_noise_scale(model.policy, obs, actions)
+    policy = model.policy
+    with th.no_grad():
+        white = policy.whiten(policy.action_to_raw(th.as_tensor(actions)) - policy.raw_mean(th.as_tensor(obs)))
+    np.testing.assert_allclose(values, white.pow(2).mean(dim=0).sqrt().log().reshape(-1).numpy(), rtol=1e-5, atol=1e-5)
+    with pytest.raises(TypeError, match="fit_noise_scale needs a Gaussian head"):
+        fit_noise_scale(types.SimpleNamespace(), obs, actions)

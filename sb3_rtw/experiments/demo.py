@@ -49,12 +49,24 @@ import torch as th
 from stable_baselines3.common.logger import configure
 
 from sb3_rtw import recipes
+from sb3_rtw.experiments.checkpoints import (
+    CHECKPOINT,
+    Interrupted,
+    PeriodicCheckpoint,
+    StopOnInterrupt,
+    graceful_interrupt,
+    latest_checkpoint,
+    no_traceback_on_interrupt,
+    stage_summary,
+    write_json,
+)
 from sb3_rtw.experiments.common import PLANNERS, default_policy_kwargs, train_subset_env
 from sb3_rtw.experiments.evaluation import SubsetEvaluator, navtest_table, predict_plans, score_plans, subset_observations
 from sb3_rtw.experiments.plotting import driving_plan_renderer, markdown_table, plot_bev_panels, plot_stage_evolution
 from sb3_rtw.grpo import GRPO
 from sb3_rtw.schedule import StageScheduleCallback
 from sb3_rtw.sft import behaviour_cloning, collect_demonstrations
+from sb3_rtw.stages import schedule_timesteps
 from sb3_rtw.tb import GroupSpreadCallback, PeriodicEvalCallback, PlanImageCallback, log_hparams
 
 
@@ -89,6 +101,8 @@ class DemoConfig:
     :param threads: torch intra-op threads for the whole run. The results depend on the order of floating-point
         reductions, which depends on the thread count (the same seed gives SFT PDMS 84.3 with 1 thread and 56.7
         with 2 on the default budgets), so the demo pins it to make its table reproducible on any machine.
+    :param checkpoint_every: save ``out/checkpoint.zip`` every this many GRPO timesteps (None: only at the stage
+        ends and on Ctrl-C)
     """
 
     planner: str = "gaussian"
@@ -116,6 +130,7 @@ class DemoConfig:
     image_every: int = 8
     policy_kwargs: dict[str, Any] | None = None
     threads: int = 1
+    checkpoint_every: int | None = None
 
     @classmethod
     def quick(cls, **overrides: Any) -> DemoConfig:
@@ -151,6 +166,25 @@ class DemoConfig:
             raise ValueError(f"group_size must be >= 2, got {self.group_size}")
         if self.sft_scenes < 20:
             raise ValueError(f"sft_scenes must be >= 20 (5% are held out), got {self.sft_scenes}")
+        if self.checkpoint_every is not None and int(self.checkpoint_every) < 1:
+            raise ValueError(f"checkpoint_every must be a positive number of timesteps or None, got {self.checkpoint_every}")
+
+    @classmethod
+    def load(cls, folder: str) -> DemoConfig:
+        """The config of the demo run in ``folder`` (its ``demo_config.json``), with ``out`` set to ``folder``."""
+        path = os.path.join(folder, DEMO_CONFIG)
+        if not os.path.isdir(folder):
+            raise FileNotFoundError(f"--resume: no such folder {folder!r}")
+        if not os.path.exists(path):
+            raise FileNotFoundError(f"--resume: {folder!r} holds no {DEMO_CONFIG} (was it written by sb3-rtw demo?)")
+        with open(path) as f:
+            values = json.load(f)
+        known = {f.name for f in dataclasses.fields(cls)}
+        return cls(**{**{k: v for k, v in values.items() if k in known}, "out": folder})
+
+
+#: the files of a demo run that ``--resume`` reads besides the checkpoints
+DEMO_CONFIG, SFT_HISTORY, PROGRESS = "demo_config.json", "sft_history.json", "progress.json"
 
 
 #: how the bird's-eye panels pick their scenes: (label, planner gaining, planner losing), in this order
@@ -183,14 +217,20 @@ def _pick_panel_scenes(scores: Mapping[str, Mapping[str, np.ndarray]], n: int) -
     return chosen, labels
 
 
-def run_demo(config: DemoConfig | None = None, progress_bar: bool = True, verbose: int = 1) -> dict[str, Any]:
+def run_demo(
+    config: DemoConfig | None = None, progress_bar: bool = True, verbose: int = 1, resume: bool = False
+) -> dict[str, Any]:
     """Run SFT -> Run -> Walk and write the table and figures (see the module docstring).
 
-    Runs with ``config.threads`` torch threads and restores the previous setting afterwards.
+    Runs with ``config.threads`` torch threads and restores the previous setting afterwards. Ctrl-C during Run or
+    Walk saves ``out/checkpoint.zip`` (and the evaluations so far) and raises
+    :class:`~sb3_rtw.experiments.checkpoints.Interrupted`; ``resume=True`` continues the run in ``config.out`` from
+    its furthest checkpoint with the same stage schedule (``sb3-rtw demo --resume DIR``).
 
-    :param config: budgets and hyperparameters (default :class:`DemoConfig`)
-    :param progress_bar: show progress bars (SFT epochs, GRPO timesteps)
+    :param config: budgets and hyperparameters (default :class:`DemoConfig`; for a resume, :meth:`DemoConfig.load`)
+    :param progress_bar: show progress bars (SFT epochs, GRPO timesteps, evaluation)
     :param verbose: print the phases, the evaluations and the final table
+    :param resume: continue the run in ``config.out`` (SFT is skipped once ``sft.zip`` exists)
     :return: see :func:`_run_demo`
     """
     config = config or DemoConfig()
@@ -199,7 +239,7 @@ def run_demo(config: DemoConfig | None = None, progress_bar: bool = True, verbos
     previous = th.get_num_threads()
     th.set_num_threads(int(config.threads))
     try:
-        return _run_demo(config, progress_bar=progress_bar, verbose=verbose)
+        return _run_demo(config, progress_bar=progress_bar, verbose=verbose, resume=resume)
     finally:
         th.set_num_threads(previous)
 
@@ -228,10 +268,10 @@ class _DemoRun:
 
 @dataclasses.dataclass
 class _RunWalkResult:
-    """What the Run -> Walk step leaves to the report: the callbacks and the fixed navtest subset."""
+    """What the Run -> Walk step leaves to the report: the stage switches, the evaluations, the navtest subset."""
 
-    schedule: StageScheduleCallback
-    evaluation: PeriodicEvalCallback
+    transitions: list[tuple[str, int]]
+    history: list[dict[str, Any]]
     eval_scenes: list[Any]
     eval_obs: np.ndarray
     timesteps_per_epoch: int
@@ -291,30 +331,32 @@ def _sft_step(run: _DemoRun, model: GRPO, demo_seeds: np.ndarray, progress_bar: 
     sft_logger.close()
     run.paths["sft"] = os.path.join(run.out, "sft.zip")
     model.save(run.paths["sft"])
+    write_json(os.path.join(run.out, SFT_HISTORY), history)
     run.timings["sft"] = time.perf_counter() - t0
     run.say(f"SFT done: train loss {history['loss'][-1]:.3f}, held-out L2 {history['val_l2'][-1]:.2f} m -> {run.paths['sft']}")
     return history
 
 
 def _run_walk_step(
-    run: _DemoRun, model: GRPO, rl_seeds: np.ndarray, eval_seeds: np.ndarray, progress_bar: bool
+    run: _DemoRun, model: GRPO, rl_seeds: np.ndarray, eval_seeds: np.ndarray, progress_bar: bool, resumed: bool = False
 ) -> _RunWalkResult:
     """Run then Walk with GRPO -> ``run_end.zip``, ``walk_end.zip`` (saved by the stage schedule).
 
-    The ``eval_seeds`` navtest scenes are evaluated during training (the evolution figure's records).
+    The ``eval_seeds`` navtest scenes are evaluated during training (the evolution figure's records). The budget is
+    :func:`~sb3_rtw.stages.schedule_timesteps` (whole updates), so Walk always runs its full length.
+
+    :param resumed: ``model`` was loaded from a checkpoint of this run: continue its schedule (and its evaluations)
     """
     config = run.config
     t0 = time.perf_counter()
     eval_scenes, eval_obs = subset_observations("navtest", eval_seeds)
     evaluator = SubsetEvaluator(eval_scenes, eval_obs)
     timesteps_per_epoch = len(rl_seeds) * config.group_size
-    total_timesteps = (config.run_epochs + config.walk_epochs) * timesteps_per_epoch
-    schedule = StageScheduleCallback(
-        recipes.run_then_walk(
-            run_epochs=config.run_epochs, walk_epochs=config.walk_epochs, delta=config.walk_delta, eta=config.walk_eta
-        ),
-        save_dir=run.out,
+    stages = recipes.run_then_walk(
+        run_epochs=config.run_epochs, walk_epochs=config.walk_epochs, delta=config.walk_delta, eta=config.walk_eta
     )
+    total_timesteps = schedule_timesteps(stages, len(rl_seeds), config.group_size, config.batch_size)
+    schedule = StageScheduleCallback(stages, save_dir=run.out)
     evaluation = PeriodicEvalCallback(
         evaluator,
         eval_freq=max(1, timesteps_per_epoch // config.evals_per_epoch),
@@ -323,28 +365,56 @@ def _run_walk_step(
         verbose=run.verbose,
     )
     images = PlanImageCallback(driving_plan_renderer(eval_scenes[:2], eval_obs[:2]), every_n_updates=config.image_every)
-    model.learn(
-        total_timesteps,
-        callback=[schedule, evaluation, GroupSpreadCallback(), images],
-        progress_bar=progress_bar,
-        tb_log_name="run_then_walk",
-    )
+    progress_path = os.path.join(run.out, PROGRESS)
+    if resumed and os.path.exists(progress_path):
+        with open(progress_path) as f:
+            evaluation.history = list(json.load(f).get("history", []))
+
+    def save_progress() -> None:
+        write_json(progress_path, {"history": evaluation.history})
+
+    callbacks: list[Any] = [schedule, evaluation, GroupSpreadCallback(), images]
+    checkpoint = os.path.join(run.out, CHECKPOINT)
+    if config.checkpoint_every:
+        callbacks.append(PeriodicCheckpoint(checkpoint, int(config.checkpoint_every), on_save=save_progress))
+    done = resumed and bool((model.schedule_state or {}).get("done"))
+    with graceful_interrupt() as flag:
+        callbacks.append(StopOnInterrupt(flag))
+        if not done:
+            budget = total_timesteps - model.num_timesteps if resumed else total_timesteps
+            model.learn(
+                max(1, budget),
+                callback=callbacks,
+                progress_bar=progress_bar,
+                tb_log_name="run_then_walk",
+                reset_num_timesteps=not resumed,
+            )
+    if flag.requested:
+        model.save(checkpoint)
+        save_progress()
+        raise Interrupted(
+            f"interrupted at timestep {model.num_timesteps} in {stage_summary(schedule)}: saved {checkpoint}; "
+            f"continue with: sb3-rtw demo --resume {run.out}",
+            checkpoint,
+        )
+    save_progress()
     run.timings["run_walk"] = time.perf_counter() - t0
     run.paths["run_end"] = os.path.join(run.out, "run_end.zip")
     run.paths["walk_end"] = os.path.join(run.out, "walk_end.zip")
-    run.say(f"Run -> Walk done in {run.timings['run_walk']:.0f}s; stage switches {list(schedule.transitions)}")
-    return _RunWalkResult(schedule, evaluation, eval_scenes, eval_obs, timesteps_per_epoch)
+    transitions = [(str(name), int(ts)) for name, ts in (model.schedule_state or {}).get("transitions", [])]
+    run.say(f"Run -> Walk done in {run.timings['run_walk']:.0f}s; stage switches {transitions}")
+    return _RunWalkResult(transitions, list(evaluation.history), eval_scenes, eval_obs, timesteps_per_epoch)
 
 
 def _table_step(
-    run: _DemoRun, model: GRPO, models: Mapping[str, Any], n_final: int
+    run: _DemoRun, model: GRPO, models: Mapping[str, Any], n_final: int, progress_bar: bool = False
 ) -> tuple[dict[str, dict[str, float]], str]:
     """The navtest table of ``models`` -> ``table.md``, and the hyperparameters with Walk's scores in TensorBoard.
 
     :return: the rows and the markdown table
     """
     config = run.config
-    rows = navtest_table(models, n_scenes=config.final_scenes)
+    rows = navtest_table(models, n_scenes=config.final_scenes, progress_bar=progress_bar)
     table_md = markdown_table(rows)
     run.paths["table"] = os.path.join(run.out, "table.md")
     with open(run.paths["table"], "w") as f:
@@ -371,12 +441,12 @@ def _figures_step(
     """
     config = run.config
     # the evolution figure: the SFT point at epoch 0, then the in-training evaluations
-    records = [dict(r) for r in stages.evaluation.history]
+    records = [dict(r) for r in stages.history]
     for record in records:
         record["stage"] = (record.get("stage") or "run").lower()
     if records:
         records[0]["stage"] = "sft"
-    transitions = [(name, ts / stages.timesteps_per_epoch) for name, ts in stages.schedule.transitions]
+    transitions = [(name, ts / stages.timesteps_per_epoch) for name, ts in stages.transitions]
     run.paths["evolution"] = plot_stage_evolution(
         records,
         os.path.join(run.out, "evolution.png"),
@@ -413,7 +483,7 @@ def _write_summary(
         "table": rows,
         "paths": run.paths,
         "timings": run.timings,
-        "transitions": [(name, int(ts)) for name, ts in stages.schedule.transitions],
+        "transitions": [(name, int(ts)) for name, ts in stages.transitions],
         "history": records,
         "sft_history": sft_history,
     }
@@ -439,7 +509,7 @@ def _print_summary(run: _DemoRun, rows: Mapping[str, Mapping[str, float]], table
     print(f"total {timings['total']:.0f}s ({parts})")
 
 
-def _run_demo(config: DemoConfig, progress_bar: bool = True, verbose: int = 1) -> dict[str, Any]:
+def _run_demo(config: DemoConfig, progress_bar: bool = True, verbose: int = 1, resume: bool = False) -> dict[str, Any]:
     """Run SFT -> Run -> Walk and write the table and figures (see the module docstring).
 
     :param config: budgets and hyperparameters (default :class:`DemoConfig`)
@@ -457,8 +527,18 @@ def _run_demo(config: DemoConfig, progress_bar: bool = True, verbose: int = 1) -
     eval_seeds = navtest_seeds[: config.eval_scenes]
 
     venv, model = _make_model(run, rl_seeds)
-    sft_history = _sft_step(run, model, train_seeds[: config.sft_scenes], progress_bar)
-    stages = _run_walk_step(run, model, rl_seeds, eval_seeds, progress_bar)
+    start = latest_checkpoint(config.out, ["sft.zip", "run_end.zip", "walk_end.zip", CHECKPOINT]) if resume else None
+    if start is None:
+        write_json(os.path.join(config.out, DEMO_CONFIG), dataclasses.asdict(config))
+        with no_traceback_on_interrupt(f"SFT (nothing saved; sb3-rtw demo --resume {config.out} runs it again)"):
+            sft_history = _sft_step(run, model, train_seeds[: config.sft_scenes], progress_bar)
+    else:
+        model = GRPO.load(start, env=venv, tensorboard_log=os.path.join(config.out, "tb"))
+        run.paths["sft"] = os.path.join(config.out, "sft.zip")
+        with open(os.path.join(config.out, SFT_HISTORY)) as f:
+            sft_history = json.load(f)
+        run.say(f"resuming from {start} at timestep {model.num_timesteps}")
+    stages = _run_walk_step(run, model, rl_seeds, eval_seeds, progress_bar, resumed=start is not None)
 
     t0 = time.perf_counter()
     models = {
@@ -467,8 +547,9 @@ def _run_demo(config: DemoConfig, progress_bar: bool = True, verbose: int = 1) -
         "Walk": GRPO.load(run.paths["walk_end"], device="cpu"),
     }
     n_final = config.final_scenes or len(navtest_seeds)
-    rows, table_md = _table_step(run, model, models, n_final)
-    records = _figures_step(run, stages, models, eval_seeds)
+    with no_traceback_on_interrupt(f"the report (the checkpoints are saved; sb3-rtw demo --resume {config.out} redoes it)"):
+        rows, table_md = _table_step(run, model, models, n_final, progress_bar)
+        records = _figures_step(run, stages, models, eval_seeds)
     run.timings["report"] = time.perf_counter() - t0
     run.timings["total"] = time.perf_counter() - run.t_start
     summary = _write_summary(run, rows, stages, records, sft_history)

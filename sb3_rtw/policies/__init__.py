@@ -1,6 +1,6 @@
 """Policies GRPO trains, all behind the planner-agnostic :class:`PlannerPolicy` interface."""
 
-from sb3_rtw.policies.base import PlannerPolicy
+from sb3_rtw.policies.base import OPTIMIZERS, PlannerPolicy, resolve_optimizer_class
 from sb3_rtw.policies.diffusion import DiffusionTrajectoryPolicy
 from sb3_rtw.policies.gaussian import CnnPolicy, MultiInputPolicy, RunWalkPolicy
 from sb3_rtw.policies.token import TokenTrajectoryPolicy
@@ -15,6 +15,7 @@ POLICY_ALIASES: dict[str, type[PlannerPolicy]] = {
 }
 
 __all__ = [
+    "OPTIMIZERS",
     "POLICY_ALIASES",
     "CnnPolicy",
     "DiffusionTrajectoryPolicy",
@@ -22,4 +23,5 @@ __all__ = [
     "PlannerPolicy",
     "RunWalkPolicy",
     "TokenTrajectoryPolicy",
+    "resolve_optimizer_class",
 ]

@@ -25,6 +25,35 @@ from stable_baselines3.common.preprocessing import is_image_space
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, CombinedExtractor, FlattenExtractor, NatureCNN
 from stable_baselines3.common.type_aliases import PyTorchObs
 
+#: optimizer names accepted wherever an optimizer class is expected (config files, ``Stage(optimizer_class=...)``)
+OPTIMIZERS: dict[str, type[th.optim.Optimizer]] = {
+    "adam": th.optim.Adam,
+    "adamw": th.optim.AdamW,
+    "sgd": th.optim.SGD,
+    "rmsprop": th.optim.RMSprop,
+}
+
+
+def resolve_optimizer_class(optimizer_class: type[th.optim.Optimizer] | str) -> type[th.optim.Optimizer]:
+    """An optimizer class from a class or a name: one of :data:`OPTIMIZERS` (case-insensitive, ``"AdamW"``) or the
+    name of a ``torch.optim`` class (``"NAdam"``, ``"torch.optim.NAdam"``).
+
+    :raises ValueError: for a name that is not a ``torch.optim`` optimizer, listing the known names
+    """
+    if isinstance(optimizer_class, type) and issubclass(optimizer_class, th.optim.Optimizer):
+        return optimizer_class
+    if isinstance(optimizer_class, str):
+        name = optimizer_class.removeprefix("torch.optim.").removeprefix("th.optim.")
+        if name.lower() in OPTIMIZERS:
+            return OPTIMIZERS[name.lower()]
+        found = getattr(th.optim, name, None)
+        if isinstance(found, type) and issubclass(found, th.optim.Optimizer):
+            return found
+    raise ValueError(
+        f"optimizer_class must be a torch.optim.Optimizer subclass or one of {sorted(OPTIMIZERS)} (or a torch.optim "
+        f"class name), got {optimizer_class!r}"
+    )
+
 
 def default_features_extractor(observation_space: spaces.Space, normalize_images: bool = True) -> type[BaseFeaturesExtractor]:
     """SB3's extractor for an observation space: CombinedExtractor for Dict, NatureCNN for images, else Flatten."""
@@ -55,14 +84,16 @@ class PlannerPolicy(BasePolicy):
         features_extractor_class: type[BaseFeaturesExtractor] | None = None,
         features_extractor_kwargs: dict[str, Any] | None = None,
         normalize_images: bool = True,
-        optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
+        optimizer_class: type[th.optim.Optimizer] | str = th.optim.Adam,
         optimizer_kwargs: dict[str, Any] | None = None,
     ):
         """Common set-up of the planner heads.
 
         :param features_extractor_class: None picks :func:`default_features_extractor` for the observation space
+        :param optimizer_class: an optimizer class, or its name (:func:`resolve_optimizer_class`: ``"adamw"``)
         :param optimizer_kwargs: None gives Adam ``eps=1e-5``, as SB3's on-policy algorithms use
         """
+        optimizer_class = resolve_optimizer_class(optimizer_class)
         if optimizer_kwargs is None:
             optimizer_kwargs = {"eps": 1e-5} if optimizer_class == th.optim.Adam else {}
         if features_extractor_class is None:

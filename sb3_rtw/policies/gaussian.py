@@ -3,10 +3,15 @@
 The network is an SB3 features extractor (``FlattenExtractor`` for vectors, ``NatureCNN`` for images,
 ``CombinedExtractor`` for ``Dict`` observations) followed by an MLP (``net_arch``) and an action head:
 
-- ``Box`` actions: a diagonal Gaussian with a state-dependent mean and a learned, state-independent
-  log standard deviation (``log_std_init``). The *raw* sample is the unclipped Gaussian draw; the env
-  action is ``raw`` mapped through the optional ``action_scale`` and clipped into the Box. Log-probabilities,
-  ratios and KLs are computed on the raw sample, so clipping never biases the policy gradient.
+- ``Box`` actions: a Gaussian with a state-dependent mean and a learned, state-independent noise scale
+  (``log_std_init``). The *raw* sample is the unclipped Gaussian draw; the env action is ``raw`` mapped through
+  the optional ``action_scale`` and clipped into the Box. Log-probabilities, ratios and KLs are computed on the
+  raw sample, so clipping never biases the policy gradient. The noise is either independent per entry
+  (``noise="independent"``, a diagonal Gaussian) or, for trajectory actions ``(n_steps, n_coords)`` such as a
+  plan of poses, smooth in time (``noise="smooth"``, the default there): each coordinate's noise is white
+  noise integrated ``noise_order`` times over the steps, so that a sampled plan is as smooth as its mean
+  (:func:`smooth_noise_basis`). Independent noise on the poses of a plan makes almost every sampled plan
+  uncomfortable after tracking, and the group advantage of GRPO then cannot protect comfort.
 - ``Discrete`` / ``MultiDiscrete`` / ``MultiBinary`` actions: independent categorical distributions; the
   raw sample is the vector of indices.
 
@@ -34,6 +39,30 @@ from sb3_rtw.policies.base import PlannerPolicy
 
 #: log-std values are clamped into this range so that exp() stays finite and the Gaussian never collapses to a point
 LOG_STD_MIN, LOG_STD_MAX = -20.0, 2.0
+#: the ``noise`` choices of a ``Box`` head
+NOISE_KINDS = ("auto", "independent", "smooth")
+
+
+def smooth_noise_basis(n_steps: int, order: int) -> th.Tensor:
+    """The ``(n_steps, n_steps)`` lower-triangular basis of the smooth noise: ``order`` cumulative sums.
+
+    Column ``j`` is the response of an ``order``-fold integrator to a unit impulse at step ``j`` (for ``order=1``
+    the step ``k >= j``, for ``order=2`` the ramp ``max(0, k - j + 1)``): noise ``A @ z`` with white ``z`` is white
+    noise integrated ``order`` times over the steps (``order=1``: each step adds a white increment to the
+    previous one, white velocity noise; ``order=2``: white acceleration noise). The basis is scaled so that its
+    last row has unit norm: with equal scales on ``z`` the noise at the last step has the same standard
+    deviation as independent noise would.
+
+    :param n_steps: number of time steps (the plan's poses)
+    :param order: number of integrations (>= 1)
+    """
+    if not isinstance(order, (int, np.integer)) or isinstance(order, bool) or order < 1:
+        raise ValueError(f"noise_order must be an integer >= 1, got {order!r}")
+    basis = th.eye(n_steps, dtype=th.float64)
+    cumsum = th.tril(th.ones(n_steps, n_steps, dtype=th.float64))
+    for _ in range(int(order)):
+        basis = cumsum @ basis
+    return (basis / basis[-1].norm()).float()
 
 
 class RunWalkPolicy(PlannerPolicy):
@@ -60,7 +89,22 @@ class RunWalkPolicy(PlannerPolicy):
     :param optimizer_class: optimizer class (``th.optim.Adam`` by default)
     :param optimizer_kwargs: optimizer keyword arguments, excluding the learning rate
         (default ``eps=1e-5`` for Adam, as SB3's ``ActorCriticPolicy``)
+    :param noise: the Gaussian's noise for ``Box`` actions. ``"independent"``: a diagonal Gaussian, every entry
+        of the action drawn independently. ``"smooth"``: for trajectory actions ``(n_steps, n_coords)`` (time
+        first, e.g. a plan of poses), the noise of each coordinate is white noise integrated ``noise_order``
+        times over time (:func:`smooth_noise_basis`), so that sampled trajectories are smooth in time; the
+        learned ``log_std`` scales the white noise per (step, coordinate). Log-probabilities, entropy and KL
+        stay exact (a Gaussian with a lower-triangular scale per coordinate). ``"auto"`` (default):
+        ``"smooth"`` for an action Box of two dimensions with at least two time steps, else ``"independent"``
+    :param noise_order: integrations of the smooth noise: 1 (default) makes each pose the previous pose's noise plus
+        a white increment (white velocity noise), 2 white acceleration noise, 3 white jerk noise. With the noise
+        scale SFT fits (:func:`sb3_rtw.sft.fit_noise_scale`), order 1 gives drivable samples on rtw_drive while
+        orders 2 and 3 make the scale of the first steps' increments, which the integrations carry to every later
+        pose, far too wide (``benchmarks/bench_noise.py``, docs/planners.md)
     """
+
+    #: the resolved noise of a Box head ("independent" or "smooth"); discrete heads are "independent"
+    noise_kind: str = "independent"
 
     def __init__(
         self,
@@ -77,7 +121,11 @@ class RunWalkPolicy(PlannerPolicy):
         normalize_images: bool = True,
         optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
         optimizer_kwargs: dict[str, Any] | None = None,
+        noise: str = "auto",
+        noise_order: int = 1,
     ):
+        if noise not in NOISE_KINDS:
+            raise ValueError(f"noise must be one of {NOISE_KINDS}, got {noise!r}")
         super().__init__(
             observation_space,
             action_space,
@@ -95,6 +143,8 @@ class RunWalkPolicy(PlannerPolicy):
         self.ortho_init = ortho_init
         self.log_std_init = log_std_init
         self.action_scale = action_scale
+        self.noise = noise
+        self.noise_order = noise_order
 
         self.features_extractor = self.make_features_extractor()
         self.features_dim = self.features_extractor.features_dim
@@ -136,6 +186,14 @@ class RunWalkPolicy(PlannerPolicy):
             self.register_buffer("action_mult", th.as_tensor(np.array(scale), dtype=th.float32), persistent=False)
             self.register_buffer("action_low", th.as_tensor(low, dtype=th.float32), persistent=False)
             self.register_buffer("action_high", th.as_tensor(high, dtype=th.float32), persistent=False)
+            smooth = self.noise == "smooth" or (self.noise == "auto" and len(space.shape) == 2 and space.shape[0] >= 2)
+            if smooth and (len(space.shape) != 2 or space.shape[0] < 2):
+                raise ValueError(
+                    f"noise='smooth' needs a trajectory action Box of shape (n_steps >= 2, n_coords), got {space.shape}"
+                )
+            self.noise_kind = "smooth" if smooth else "independent"
+            if smooth:
+                self.register_buffer("noise_basis", smooth_noise_basis(space.shape[0], self.noise_order), persistent=False)
         elif isinstance(space, (spaces.Discrete, spaces.MultiDiscrete, spaces.MultiBinary)):
             self.is_continuous = False
             if isinstance(space, spaces.Discrete):
@@ -174,6 +232,8 @@ class RunWalkPolicy(PlannerPolicy):
                 ortho_init=self.ortho_init,
                 log_std_init=self.log_std_init,
                 action_scale=self.action_scale,
+                noise=self.noise,
+                noise_order=self.noise_order,
                 lr_schedule=self._dummy_schedule,
                 features_extractor_class=self.features_extractor_class,
                 features_extractor_kwargs=self.features_extractor_kwargs,
@@ -185,12 +245,24 @@ class RunWalkPolicy(PlannerPolicy):
 
     # ----------------------------------------------------------- distribution
     def distribution(self, obs: PyTorchObs) -> th.distributions.Distribution | list[th.distributions.Categorical]:
-        """The action distribution: a ``Normal`` over the flattened raw action, or one ``Categorical`` per dimension."""
-        latent = self.latent_pi(self.extract_features(obs, self.features_extractor))
-        out = self.action_net(latent)
+        """The action distribution over the raw action.
+
+        - independent noise: a ``Normal`` over the flattened raw action ``(batch, n)``;
+        - smooth noise: a ``MultivariateNormal`` per coordinate over time, batch shape ``(batch, n_coords)`` and
+          event shape ``(n_steps,)``, with the lower-triangular scale ``noise_basis @ diag(std)`` (see
+          :meth:`raw_to_events`);
+        - discrete actions: one ``Categorical`` per dimension.
+        """
+        out = self._head_output(obs)
         if self.is_continuous:
-            log_std = th.clamp(self.log_std, LOG_STD_MIN, LOG_STD_MAX).expand_as(out)
-            return th.distributions.Normal(out, log_std.exp(), validate_args=False)
+            std = th.clamp(self.log_std, LOG_STD_MIN, LOG_STD_MAX).exp()
+            if self.noise_kind == "smooth":
+                n_steps, n_coords = self.raw_shape
+                loc = out.reshape(-1, n_steps, n_coords).transpose(1, 2)
+                # column j of the basis scaled by the std of (step j, coordinate): (n_coords, n_steps, n_steps)
+                scale_tril = self.noise_basis.unsqueeze(0) * std.reshape(n_steps, n_coords).T.unsqueeze(1)
+                return th.distributions.MultivariateNormal(loc, scale_tril=scale_tril, validate_args=False)
+            return th.distributions.Normal(out, std.expand_as(out), validate_args=False)
         return [
             th.distributions.Categorical(logits=logits, validate_args=False)
             for logits in th.split(out, self.action_dims, dim=1)
@@ -212,9 +284,46 @@ class RunWalkPolicy(PlannerPolicy):
         start = self.action_start.reshape((1, *self.raw_shape)) if self.raw_shape else self.action_start[0]
         return actions.long().reshape((actions.shape[0], *self.raw_shape)) - start
 
+    def _head_output(self, obs: PyTorchObs) -> th.Tensor:
+        """The action net's output: the Gaussian's flattened mean, or the concatenated logits."""
+        return self.action_net(self.latent_pi(self.extract_features(obs, self.features_extractor)))
+
+    def raw_mean(self, obs: PyTorchObs) -> th.Tensor:
+        """The mean ``(batch, *raw_shape)`` of the raw Gaussian (the deterministic raw sample), differentiable."""
+        if not self.is_continuous:
+            raise TypeError("raw_mean: the policy has a categorical head, whose raw samples are indices")
+        out = self._head_output(obs)
+        return out.reshape((out.shape[0], *self.raw_shape))
+
+    def raw_to_events(self, raw: th.Tensor) -> th.Tensor:
+        """Raw continuous samples ``(batch, *raw_shape)`` as the distribution's events: ``(batch, n)`` for
+        independent noise, ``(batch, n_coords, n_steps)`` (one trajectory per coordinate) for smooth noise."""
+        if self.noise_kind == "smooth":
+            return raw.reshape(raw.shape[0], *self.raw_shape).transpose(1, 2).float()
+        return raw.reshape(raw.shape[0], -1).float()
+
+    def events_to_raw(self, events: th.Tensor) -> th.Tensor:
+        """Inverse of :meth:`raw_to_events`."""
+        if self.noise_kind == "smooth":
+            return events.transpose(1, 2).reshape((events.shape[0], *self.raw_shape))
+        return events.reshape((events.shape[0], *self.raw_shape))
+
+    def whiten(self, raw: th.Tensor) -> th.Tensor:
+        """The white-noise coordinates of continuous raw values ``(batch, *raw_shape)``, flattened like ``log_std``.
+
+        For smooth noise ``solve(noise_basis, raw)`` per coordinate (the raw value's white-noise increments),
+        for independent noise the raw values themselves: a sample minus the mean, whitened, has standard
+        deviation ``exp(log_std)`` in every entry.
+        """
+        if self.noise_kind != "smooth":
+            return raw.reshape(raw.shape[0], -1).float()
+        events = self.raw_to_events(raw)  # (batch, n_coords, n_steps)
+        white = th.linalg.solve_triangular(self.noise_basis, events.transpose(1, 2), upper=False)  # (batch, steps, coords)
+        return white.reshape(raw.shape[0], -1)
+
     def _log_prob_of(self, dist: Any, raw: th.Tensor) -> th.Tensor:
         if self.is_continuous:
-            return dist.log_prob(raw.reshape(raw.shape[0], -1).float()).sum(dim=1, keepdim=True)
+            return dist.log_prob(self.raw_to_events(raw)).reshape(raw.shape[0], -1).sum(dim=1, keepdim=True)
         idx = raw.reshape(raw.shape[0], -1).long()
         return th.stack([d.log_prob(idx[:, i]) for i, d in enumerate(dist)], dim=1).sum(dim=1, keepdim=True)
 
@@ -222,9 +331,7 @@ class RunWalkPolicy(PlannerPolicy):
     def sample(self, obs: PyTorchObs, deterministic: bool = False) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
         dist = self.distribution(obs)
         if self.is_continuous:
-            flat = dist.mean if deterministic else dist.sample()
-            batch = flat.shape[0]
-            raw = flat.reshape((batch, *self.raw_shape))
+            raw = self.events_to_raw(dist.mean if deterministic else dist.sample())
         else:
             idx = [d.probs.argmax(dim=1) if deterministic else d.sample() for d in dist]
             batch = idx[0].shape[0]
@@ -241,15 +348,18 @@ class RunWalkPolicy(PlannerPolicy):
 
     def _entropy_of(self, dist: Any) -> th.Tensor:
         if self.is_continuous:
-            return dist.entropy().sum(dim=1)
+            return dist.entropy().reshape(dist.batch_shape[0], -1).sum(dim=1)
         return th.stack([d.entropy() for d in dist], dim=1).sum(dim=1)
 
     def kl(self, obs: PyTorchObs, raw: th.Tensor, other: PlannerPolicy) -> th.Tensor:
-        if not isinstance(other, RunWalkPolicy) or other.is_continuous != self.is_continuous:
+        same_head = isinstance(other, RunWalkPolicy) and other.is_continuous == self.is_continuous
+        if same_head and self.is_continuous:
+            same_head = other.noise_kind == self.noise_kind
+        if not same_head:
             raise TypeError(f"RunWalkPolicy.kl needs another RunWalkPolicy with the same head, got {type(other).__name__}")
         p, q = self.distribution(obs), other.distribution(obs)
         if self.is_continuous:
-            return th.distributions.kl_divergence(p, q).sum(dim=1, keepdim=True)
+            return th.distributions.kl_divergence(p, q).reshape(p.batch_shape[0], -1).sum(dim=1, keepdim=True)
         per_dim = [th.distributions.kl_divergence(a, b) for a, b in zip(p, q, strict=True)]
         return th.stack(per_dim, dim=1).sum(dim=1, keepdim=True)
 
@@ -257,8 +367,18 @@ class RunWalkPolicy(PlannerPolicy):
         return self._entropy_of(self.distribution(obs))
 
     def sft_loss(self, obs: PyTorchObs, actions: th.Tensor) -> th.Tensor:
-        """Mean negative log-likelihood of the target env actions (mapped to raw units) under the policy."""
+        """Mean negative log-likelihood of the target env actions (mapped to raw units) under the policy.
+
+        For smooth noise the likelihood is that of each entry's marginal Gaussian (a regression of the mean in
+        raw units, every entry weighted by its marginal variance), not the joint one: under the joint
+        likelihood an error of the first steps (the plan's initial speed or heading) is cheap, because the white
+        noise of the first step has the largest spread, although it moves every later pose.
+        """
         raw = self.action_to_raw(actions)
+        if self.is_continuous and self.noise_kind == "smooth":
+            dist = self.distribution(obs)
+            marginal = th.distributions.Normal(dist.mean, dist.variance.sqrt(), validate_args=False)
+            return -marginal.log_prob(self.raw_to_events(raw)).sum(dim=(1, 2)).mean()
         return -self.log_prob(obs, raw).sum(dim=1).mean()
 
 
