@@ -15,6 +15,7 @@ from scipy import stats
 
 from sb3_rtw import cli
 from sb3_rtw.experiments import recipes as rc
+from sb3_rtw.experiments.recipes import trials as trials_module
 from sb3_rtw.stages import schedule_timesteps
 
 #: the smallest comparison that runs every row: 1 seed, 2 updates of 4 queries x 2 plans per recipe
@@ -153,7 +154,7 @@ def test_run_recipes_end_to_end_and_the_executor_seam(tmp_path, monkeypatch):
     def fail(spec):
         raise AssertionError(f"ran {spec.row} again")
 
-    monkeypatch.setattr(rc, "run_trial", fail)
+    monkeypatch.setattr(trials_module, "run_trial", fail)  # where run_trials looks it up
     again = rc.run_recipes(config, progress_bar=False, verbose=0)
     assert again["recipes"] == summary["recipes"]
 

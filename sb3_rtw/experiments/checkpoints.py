@@ -17,13 +17,14 @@ import json
 import os
 import signal
 import sys
-import tempfile
 import threading
 import zipfile
 from collections.abc import Callable, Iterator, Sequence
 from typing import Any
 
 from stable_baselines3.common.callbacks import BaseCallback
+
+from sb3_rtw.experiments.common import write_text
 
 #: the file name of the periodic and Ctrl-C checkpoints in a run folder
 CHECKPOINT = "checkpoint.zip"
@@ -142,18 +143,8 @@ def latest_checkpoint(folder: str, names: Sequence[str]) -> str | None:
 
 
 def write_json(path: str, data: Any) -> None:
-    """Write ``data`` as JSON atomically (a temporary file in the same folder, then ``os.replace``)."""
-    folder = os.path.dirname(os.path.abspath(path))
-    os.makedirs(folder, exist_ok=True)
-    handle, tmp = tempfile.mkstemp(prefix=f".{os.path.basename(path)}.", dir=folder)
-    try:
-        with os.fdopen(handle, "w") as f:
-            json.dump(data, f, indent=2, default=float)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise
+    """Write ``data`` as JSON atomically (:func:`sb3_rtw.experiments.common.atomic_file`)."""
+    write_text(path, json.dumps(data, indent=2, default=float))
 
 
 def stage_summary(schedule: Any) -> str:

@@ -22,16 +22,16 @@ Default budget (:class:`DemoConfig`) and why, for 15 minutes on 2 shared cores:
 
 - SFT on all 4,096 train scenes, 30 epochs (the held-out L2 error stops improving after about 20).
   The Gaussian's log-std is then set to its maximum-likelihood value (see :func:`sb3_rtw.sft.behaviour_cloning`).
-- Run 3 epochs then Walk 2 epochs (the paper's AutoDrive-P3 setting) over the first 512 train scenes,
-  64 queries x 8 plans per update (512 plans; 8 updates per epoch, 40 in all). Scoring a scene for the
-  first time builds its per-scene caches (EP reference proposals), the dominant one-off cost, which is
-  why an epoch is over a 512-scene subset rather than the whole split.
-- Learning rate 1e-5: with Adam every weight moves by about the learning rate at each update, and at 1e-4
-  the plan's mean moves by more than the policy's own standard deviation per update (the SFT spread is a
-  few decimetres): comfort fell from 99% to 3% of navtest plans within 8 updates. At 1e-5 the plans stay
-  smooth; 64 queries per update (rather than 32) keeps comfort at its SFT level through Walk.
-- KL weight 0.04 (GRPO's usual value). The evolution figure evaluates a fixed subset of 256 navtest
-  scenes twice per epoch; the final table uses all 1,024 navtest scenes.
+- Run 3 epochs then Walk 2 epochs (the paper's AutoDrive-P3 setting) over the first 512 train scenes.
+  Scoring a scene for the first time builds its per-scene caches (EP reference proposals), the dominant
+  one-off cost, which is why an epoch is over a 512-scene subset rather than the whole split.
+- GRPO as the paper's release trains (:func:`sb3_rtw.recipes.release_grpo_kwargs`, the settings of
+  ``sb3-rtw recipes`` and ``configs/*.yaml``): rollouts of 128 queries x 8 plans used for 4 optimizer steps of
+  32 queries (4 rollouts per epoch, 16 optimizer steps), KL weight 1e-3, clipping 0.2 / 0.3, token-mean loss,
+  AdamW (weight decay 1e-2) at a constant 1e-6, a fresh optimizer for Walk. Until sb3-rtw 0.1 the demo trained
+  at 1e-5 with one step per rollout of 64 queries and KL weight 0.04: its Run then lost more safety than Walk
+  won back (navtest PDMS SFT 91.5, Run 89.5, Walk 90.7 on seed 0; README). The evolution figure evaluates a
+  fixed subset of 256 navtest scenes twice per epoch; the final table uses all 1,024 navtest scenes.
 """
 
 from __future__ import annotations
@@ -88,10 +88,15 @@ class DemoConfig:
     :param walk_delta: the Walk endpoint step delta in metres (the paper's 10 m by default)
     :param walk_eta: the Walk endpoint decrement per step (the paper's 0.2)
     :param group_size: GRPO samples per query
-    :param batch_size: GRPO queries per update
+    :param batch_size: GRPO queries per rollout
+    :param minibatch_size: plans per GRPO optimizer step (None: one step on the whole rollout)
     :param learning_rate: GRPO learning rate
     :param n_epochs: GRPO optimisation passes per batch
     :param beta: KL weight to the reference policy
+    :param clip_range_high: GRPO's upper clipping epsilon (the lower one is GRPO's 0.2)
+    :param loss_type: GRPO's loss aggregation
+    :param optimizer: the GRPO optimizer's name (:func:`sb3_rtw.policies.resolve_optimizer_class`)
+    :param weight_decay: its weight decay (AdamW)
     :param eval_scenes: size of the fixed navtest subset evaluated during training (evolution figure)
     :param evals_per_epoch: evaluations of that subset per stage epoch
     :param final_scenes: navtest scenes of the final table (None: all 1,024)
@@ -119,10 +124,15 @@ class DemoConfig:
     walk_delta: float = 10.0
     walk_eta: float = 0.2
     group_size: int = 8
-    batch_size: int = 64
-    learning_rate: float = 1e-5
+    batch_size: int = 128
+    minibatch_size: int | None = 256
+    learning_rate: float = 1e-6
     n_epochs: int = 1
-    beta: float = 0.04
+    beta: float = 1e-3
+    clip_range_high: float | None = 0.3
+    loss_type: str = "bnpo"
+    optimizer: str = "adamw"
+    weight_decay: float = 1e-2
     eval_scenes: int = 256
     evals_per_epoch: int = 2
     final_scenes: int | None = None
@@ -144,6 +154,7 @@ class DemoConfig:
             walk_epochs=1,
             group_size=4,
             batch_size=16,
+            minibatch_size=32,
             eval_scenes=32,
             evals_per_epoch=2,
             final_scenes=64,
@@ -284,15 +295,24 @@ def _make_model(run: _DemoRun, rl_seeds: np.ndarray) -> tuple[Any, GRPO]:
     """
     config = run.config
     venv = train_subset_env(config.n_envs, rl_seeds)
-    policy_kwargs = {**default_policy_kwargs(config.planner), **(config.policy_kwargs or {})}
+    optimizer_kwargs = {"weight_decay": config.weight_decay} if config.optimizer.lower() == "adamw" else {}
+    policy_kwargs = {
+        **default_policy_kwargs(config.planner),
+        "optimizer_class": config.optimizer,
+        "optimizer_kwargs": optimizer_kwargs,
+        **(config.policy_kwargs or {}),
+    }
     model = GRPO(
         PLANNERS[config.planner],
         venv,
         learning_rate=config.learning_rate,
         group_size=config.group_size,
         batch_size=config.batch_size,
+        minibatch_size=config.minibatch_size,
         n_epochs=config.n_epochs,
         beta=config.beta,
+        clip_range_high=config.clip_range_high,
+        loss_type=config.loss_type,
         policy_kwargs=policy_kwargs,
         tensorboard_log=os.path.join(run.out, "tb"),
         seed=config.seed,

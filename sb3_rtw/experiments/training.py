@@ -28,7 +28,7 @@ from sb3_rtw.experiments.checkpoints import (
     no_traceback_on_interrupt,
     stage_summary,
 )
-from sb3_rtw.experiments.common import PLANNERS, default_policy_kwargs, train_subset_env
+from sb3_rtw.experiments.common import PLANNERS, default_policy_kwargs, train_subset_env, write_text
 from sb3_rtw.experiments.config import TRAIN_SCHEMA, ConfigError, load_train_config, validate_train_config
 from sb3_rtw.experiments.evaluation import suite_table
 from sb3_rtw.experiments.plotting import markdown_table
@@ -56,16 +56,10 @@ def torch_threads(threads: int | None) -> Iterator[None]:
 
 
 def _write_config(path: str, config: Mapping[str, Any]) -> None:
-    import tempfile
-
     import yaml
 
-    folder = os.path.dirname(os.path.abspath(path))
-    handle, tmp = tempfile.mkstemp(prefix=".config.", suffix=".yaml", dir=folder)
-    with os.fdopen(handle, "w") as f:
-        f.write("# the validated config of this run (sb3-rtw train --resume reads it)\n")
-        yaml.safe_dump(dict(config), f, sort_keys=False)
-    os.replace(tmp, path)
+    header = "# the validated config of this run (sb3-rtw train --resume reads it)\n"
+    write_text(path, header + yaml.safe_dump(dict(config), sort_keys=False))
 
 
 def train_recipe(
