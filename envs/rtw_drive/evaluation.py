@@ -423,7 +423,7 @@ def evaluate(
     left_out = int(sum((1.0 - human_direct.get(f"collision_{h}s_valid", np.ones(n))).sum() for h in HORIZONS))
     notes = [
         "EPDMS with the human filter on (NAVSIM v2): a sub-score the human gets 0 on counts as 1 (not for the Human row).",
-        "Human: the logged trajectory scored directly (41 states, no tracking); open-loop values of the human plan.",
+        "Human: the human plan (8 poses) tracked and scored as any plan, as NAVSIM scores its human agent.",
         "Open-loop collisions leave out scene waypoints where the human itself collides"
         + (f" ({left_out} of {3 * n} scene-horizons at the 1/2/3 s marks)." if left_out else "."),
     ]
