@@ -21,6 +21,36 @@ def default_policy_kwargs(planner: str) -> dict[str, Any]:
     return dict(net_arch=[256, 256])
 
 
+#: one demonstration in this many is held out for SFT's selection of its best epoch (5 %)
+HELD_OUT_EVERY = 20
+
+
+def clone_human_plans(model: Any, seeds: Sequence[int], progress_bar: bool = True, **kwargs: Any) -> dict[str, Any]:
+    """SFT as every experiment does it: behaviour cloning of the human plans of the train scenes ``seeds``.
+
+    The first 5 % of the scenes (one in :data:`HELD_OUT_EVERY`, at least one) are held out: their L2 error selects the
+    epoch whose weights are kept (``sb3_rtw.sft.behaviour_cloning``'s ``validation``), measured in metres over the
+    plan's ``x, y``.
+
+    :param model: a GRPO model of any planner head
+    :param seeds: train-split seeds of the demonstration scenes
+    :param progress_bar: progress bars for the demonstrations and the epochs
+    :param kwargs: further arguments of :func:`sb3_rtw.sft.behaviour_cloning` (``epochs``, ``batch_size``,
+        ``learning_rate``, ``seed``, ``logger``, ``early_stopping`` ...)
+    :return: the behaviour-cloning history
+    """
+    import rtw_drive
+
+    from sb3_rtw.sft import behaviour_cloning, collect_demonstrations
+
+    obs, actions = collect_demonstrations(rtw_drive.DrivingEnv(suite="train"), seeds, progress_bar=progress_bar)
+    n_val = max(1, len(seeds) // HELD_OUT_EVERY)
+    validation = (obs[:n_val], actions[:n_val])
+    return behaviour_cloning(
+        model, obs[n_val:], actions[n_val:], progress_bar=progress_bar, validation=validation, l2_dims=2, **kwargs
+    )
+
+
 def train_subset_env(n_envs: int, seeds: Sequence[int]) -> Any:
     """A DrivingVecEnv over the train scenes of ``seeds`` only (its ``query_seeds`` are those seeds).
 

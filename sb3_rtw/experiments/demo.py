@@ -60,12 +60,11 @@ from sb3_rtw.experiments.checkpoints import (
     stage_summary,
     write_json,
 )
-from sb3_rtw.experiments.common import PLANNERS, default_policy_kwargs, train_subset_env
+from sb3_rtw.experiments.common import PLANNERS, clone_human_plans, default_policy_kwargs, train_subset_env
 from sb3_rtw.experiments.evaluation import SubsetEvaluator, navtest_table, predict_plans, score_plans, subset_observations
 from sb3_rtw.experiments.plotting import driving_plan_renderer, markdown_table, plot_bev_panels, plot_stage_evolution
 from sb3_rtw.grpo import GRPO
 from sb3_rtw.schedule import StageScheduleCallback
-from sb3_rtw.sft import behaviour_cloning, collect_demonstrations
 from sb3_rtw.stages import schedule_timesteps
 from sb3_rtw.tb import GroupSpreadCallback, PeriodicEvalCallback, PlanImageCallback, log_hparams
 
@@ -332,21 +331,16 @@ def _sft_step(run: _DemoRun, model: GRPO, demo_seeds: np.ndarray, progress_bar: 
     """
     config = run.config
     t0 = time.perf_counter()
-    n_val = max(1, len(demo_seeds) // 20)
-    obs, actions = collect_demonstrations(rtw_drive.DrivingEnv(suite="train"), demo_seeds, progress_bar=progress_bar)
     sft_logger = configure(os.path.join(run.out, "tb", "sft"), ["tensorboard"])
-    history = behaviour_cloning(
+    history = clone_human_plans(
         model,
-        obs[n_val:],
-        actions[n_val:],
+        demo_seeds,
+        progress_bar=progress_bar,
         epochs=config.sft_epochs,
         batch_size=config.sft_batch_size,
         learning_rate=config.sft_learning_rate,
-        progress_bar=progress_bar,
-        validation=(obs[:n_val], actions[:n_val]),
         seed=config.seed,
         logger=sft_logger,
-        l2_dims=2,
     )
     sft_logger.close()
     run.paths["sft"] = os.path.join(run.out, "sft.zip")

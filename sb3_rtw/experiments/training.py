@@ -28,13 +28,12 @@ from sb3_rtw.experiments.checkpoints import (
     no_traceback_on_interrupt,
     stage_summary,
 )
-from sb3_rtw.experiments.common import PLANNERS, default_policy_kwargs, train_subset_env, write_text
+from sb3_rtw.experiments.common import PLANNERS, clone_human_plans, default_policy_kwargs, train_subset_env, write_text
 from sb3_rtw.experiments.config import TRAIN_SCHEMA, ConfigError, load_train_config, validate_train_config
 from sb3_rtw.experiments.evaluation import suite_table
 from sb3_rtw.experiments.plotting import markdown_table
 from sb3_rtw.grpo import GRPO
 from sb3_rtw.schedule import StageScheduleCallback
-from sb3_rtw.sft import behaviour_cloning, collect_demonstrations
 from sb3_rtw.stages import schedule_timesteps
 
 #: the top-level keys of a ``sb3-rtw train`` config (the schema, :data:`~sb3_rtw.experiments.config.TRAIN_SCHEMA`)
@@ -150,15 +149,7 @@ def _train(config: dict[str, Any], progress_bar: bool, verbose: int, resume: boo
             sft = dict(config["sft"])
             demo_seeds = train_seeds[: int(sft.pop("scenes", len(train_seeds)))]
             with no_traceback_on_interrupt(f"SFT (nothing saved; sb3-rtw train --resume {out} runs it again)"):
-                obs, actions = collect_demonstrations(
-                    rtw_drive.DrivingEnv(suite="train"), demo_seeds, progress_bar=progress_bar
-                )
-                n_val = max(1, len(demo_seeds) // 20)  # held out: SFT keeps its epoch of best held-out L2 (as the demo)
-                validation = (obs[:n_val], actions[:n_val])
-                behaviour_cloning(
-                    model, obs[n_val:], actions[n_val:], progress_bar=progress_bar, seed=seed, validation=validation,
-                    l2_dims=2, **sft,
-                )  # fmt: skip
+                clone_human_plans(model, demo_seeds, progress_bar=progress_bar, seed=seed, **sft)
             model.save(os.path.join(out, "sft.zip"))
     if os.path.exists(os.path.join(out, "sft.zip")):
         paths["sft"] = os.path.join(out, "sft.zip")

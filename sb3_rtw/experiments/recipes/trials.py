@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 
-from sb3_rtw.experiments.common import PLANNERS, write_text
+from sb3_rtw.experiments.common import PLANNERS, clone_human_plans, write_text
 from sb3_rtw.experiments.recipes.config import (
     METRICS,
     RecipesConfig,
@@ -171,25 +171,19 @@ def _sft_model(config: RecipesConfig, planner: str, seed: int, venv: Any, progre
     import torch as th
 
     from sb3_rtw.grpo import GRPO
-    from sb3_rtw.sft import behaviour_cloning, collect_demonstrations
 
     th.manual_seed(seed)
     kwargs = config.grpo_kwargs(planner)
     model = GRPO(PLANNERS[planner], venv, seed=seed, **kwargs)
     seeds = np.asarray(rtw_drive.suite_seeds("train"))[: config.sft_scenes]
-    obs, actions = collect_demonstrations(rtw_drive.DrivingEnv(suite="train"), seeds, progress_bar=progress_bar)
-    n_val = max(1, len(seeds) // 20)
-    history = behaviour_cloning(
+    history = clone_human_plans(
         model,
-        obs[n_val:],
-        actions[n_val:],
+        seeds,
+        progress_bar=progress_bar,
         epochs=config.sft_epochs,
         batch_size=config.sft_batch_size,
         learning_rate=config.sft_learning_rate,
-        progress_bar=progress_bar,
-        validation=(obs[:n_val], actions[:n_val]),
         seed=seed,
-        l2_dims=2,
         early_stopping=config.sft_patience,
     )
     return model, history
