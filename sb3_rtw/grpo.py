@@ -16,6 +16,7 @@ diffusion planners all train with it unchanged. See docs/grpo.md.
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import hashlib
 import math
@@ -24,7 +25,7 @@ import pathlib
 import sys
 import time
 import warnings
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
 from typing import Any, ClassVar, TypeVar
 
 import cloudpickle
@@ -304,36 +305,56 @@ class GRPO(BaseAlgorithm):
                 if not th.isfinite(param).all():
                     raise ValueError(f"GRPO.save: refusing to save non-finite weights ({name}.{param_name} has NaN/inf)")
         self._has_ref_policy = self.ref_policy is not None
-        # A save during a rollout (a CheckpointCallback, a stage-end save, Ctrl-C) writes the state at the rollout's
-        # start: the rollout is not trained on yet, so the loaded model collects it again (same queries, same counters)
-        start = self._rollout_start
-        live = {name: getattr(self, name) for name in start["counters"]} if start is not None else {}
-        schedule_state = start.get("schedule_state", self.schedule_state) if start is not None else self.schedule_state
-        for name, value in (start["counters"] if start is not None else {}).items():
-            setattr(self, name, value)
-        # SB3 stores plain attributes as JSON when it can (tuples would come back as lists): pickle the schedule
-        # state into bytes, which SB3 stores with cloudpickle, so that it is restored exactly
-        self._schedule_state_blob = cloudpickle.dumps(schedule_state)
         exclude = {*(exclude or []), "schedule_state"}
-        try:
-            if not isinstance(path, (str, pathlib.Path)):
-                super().save(path, exclude=exclude, include=include)
-                return
-            final = pathlib.Path(path)
-            if final.suffix == "":
-                final = final.with_suffix(".zip")
-            final.parent.mkdir(parents=True, exist_ok=True)
-            tmp = final.with_name(f".{final.stem}.tmp-{os.getpid()}-{time.monotonic_ns()}.zip")
+        with self._as_at_rollout_start() as schedule_state:
+            # SB3 stores plain attributes as JSON when it can (tuples would come back as lists): pickle the schedule
+            # state into bytes, which SB3 stores with cloudpickle, so that it is restored exactly
+            self._schedule_state_blob = cloudpickle.dumps(schedule_state)
             try:
-                super().save(tmp, exclude=exclude, include=include)
-                os.replace(tmp, final)
+                self._save_atomically(path, exclude, include)
             finally:
-                if tmp.exists():
-                    tmp.unlink()
+                self._schedule_state_blob = None
+
+    def _save_atomically(self, path: str | pathlib.Path | Any, exclude: set[str], include: Iterable[str] | None) -> None:
+        """SB3's save, to a temporary file in the target's folder that then replaces the target (a file-like object
+        is written directly)."""
+        if not isinstance(path, (str, pathlib.Path)):
+            super().save(path, exclude=exclude, include=include)
+            return
+        final = pathlib.Path(path)
+        if final.suffix == "":
+            final = final.with_suffix(".zip")
+        final.parent.mkdir(parents=True, exist_ok=True)
+        tmp = final.with_name(f".{final.stem}.tmp-{os.getpid()}-{time.monotonic_ns()}.zip")
+        try:
+            super().save(tmp, exclude=exclude, include=include)
+            os.replace(tmp, final)
         finally:
-            self._schedule_state_blob = None
-            for name, value in live.items():
-                setattr(self, name, value)
+            if tmp.exists():
+                tmp.unlink()
+
+    @contextlib.contextmanager
+    def _as_at_rollout_start(self) -> Iterator[Any]:
+        """Within the block, the rollout counters are those at the start of the rollout in progress (if any), and
+        the value yielded is the schedule state then; the live values come back afterwards.
+
+        A save during a rollout (a CheckpointCallback, a stage-end save, Ctrl-C) writes this state: the rollout is
+        not trained on yet, so the loaded model collects it again (same queries, same counters).
+        """
+        start = self._rollout_start
+        if start is None:
+            yield self.schedule_state
+            return
+        live = {name: getattr(self, name) for name in start["counters"]}
+        self._set_counters(start["counters"])
+        try:
+            yield start.get("schedule_state", self.schedule_state)
+        finally:
+            self._set_counters(live)
+
+    def _set_counters(self, counters: dict[str, Any]) -> None:
+        for name, value in counters.items():
+            setattr(self, name, value)
 
     # ------------------------------------------------------------- rollout
     def _get_replay(self, env: VecEnv) -> GroupReplay:
@@ -392,8 +413,7 @@ class GRPO(BaseAlgorithm):
     def _abort_rollout(self) -> None:
         """Put the counters back to the start of a rollout that was cut short (it is not trained on, nor counted)."""
         if self._rollout_start is not None:
-            for name, value in self._rollout_start["counters"].items():
-                setattr(self, name, value)
+            self._set_counters(self._rollout_start["counters"])
             self._rollout_start = None
 
     def _rollout_queries(self) -> int:
