@@ -20,10 +20,13 @@ on (``--resume <out>``) and exits with status 130. Each sub-command imports its 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
+
+from sb3_rtw.experiments.config import ConfigError  # the schema module: standard library only
 
 #: exit status of a usage or config error (argparse's own)
 EXIT_USAGE = 2
@@ -127,10 +130,8 @@ def recipes_config(args: argparse.Namespace) -> Any:
     from sb3_rtw.experiments.recipes import RecipesConfig
 
     overrides: dict[str, Any] = {}
-    for name in ("planner", "epochs", "baseline_epochs", "suite", "n_scenes", "walk_reward", "delta", "eta", "beta"):
-        if getattr(args, name) is not None:
-            overrides[name] = getattr(args, name)
-    for name in ("learning_rate", "threads", "out"):
+    names = ("planner", "epochs", "baseline_epochs", "suite", "n_scenes", "walk_reward", "delta", "eta", "beta")
+    for name in (*names, "learning_rate", "threads", "out"):
         if getattr(args, name) is not None:
             overrides[name] = getattr(args, name)
     if args.seeds is not None:
@@ -141,11 +142,14 @@ def recipes_config(args: argparse.Namespace) -> Any:
         overrides["ppo"] = False
     if args.quick:
         overrides.setdefault("out", "runs/recipes_quick")
-    try:
-        return RecipesConfig.quick(**overrides) if args.quick else RecipesConfig(**overrides)
-    except ValueError as error:
-        from sb3_rtw.experiments.config import ConfigError
+    return _checked_options(RecipesConfig.quick if args.quick else RecipesConfig, overrides)
 
+
+def _checked_options(make: Callable[..., Any], overrides: dict[str, Any]) -> Any:
+    """``make(**overrides)`` (a config class), its ``ValueError`` turned into the one-line usage error."""
+    try:
+        return make(**overrides)
+    except ValueError as error:
         raise ConfigError("", f"bad option: {error}") from None
 
 
@@ -154,25 +158,21 @@ def _recipes(args: argparse.Namespace) -> Any:
 
     config = recipes_config(args)
     if args.workers < 1:
-        from sb3_rtw.experiments.config import ConfigError
-
         raise ConfigError("--workers", f"must be a positive integer, got {args.workers}")
+    executor: Any = contextlib.nullcontext(None)  # the trials in this process
     if args.ray is not None:
         if args.workers != 1:
-            from sb3_rtw.experiments.config import ConfigError
-
             raise ConfigError("--ray", "runs the trials as Ray tasks; leave out --workers")
         from sb3_rtw.experiments.distributed import RayExecutor
 
-        with RayExecutor(args.ray or None, num_cpus=config.threads) as executor:
-            return run_recipes(config, executor=executor, progress_bar=not args.no_progress_bar)
-    if args.workers == 1:
-        return run_recipes(config, progress_bar=not args.no_progress_bar)
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor
+        executor = RayExecutor(args.ray or None, num_cpus=config.threads)
+    elif args.workers > 1:
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
 
-    with ProcessPoolExecutor(args.workers, mp_context=multiprocessing.get_context("spawn")) as executor:
-        return run_recipes(config, executor=executor, progress_bar=not args.no_progress_bar)
+        executor = ProcessPoolExecutor(args.workers, mp_context=multiprocessing.get_context("spawn"))
+    with executor as running:
+        return run_recipes(config, executor=running, progress_bar=not args.no_progress_bar)
 
 
 #: the parser under its former private name
@@ -207,12 +207,7 @@ def _demo(args: argparse.Namespace) -> Any:
     for name in ("run_epochs", "walk_epochs", "rl_scenes", "walk_delta", "threads", "checkpoint_every"):
         if getattr(args, name) is not None:
             overrides[name] = getattr(args, name)
-    try:
-        config = DemoConfig.quick(**overrides) if args.quick else DemoConfig(**overrides)
-    except ValueError as error:
-        from sb3_rtw.experiments.config import ConfigError
-
-        raise ConfigError("", f"bad option: {error}") from None
+    config = _checked_options(DemoConfig.quick if args.quick else DemoConfig, overrides)
     return run_demo(config, progress_bar=not args.no_progress_bar)
 
 
@@ -227,8 +222,6 @@ def _train(args: argparse.Namespace) -> Any:
     for name in ("out", "seed", "threads", "device", "checkpoint_every"):
         if getattr(args, name) is not None:
             if args.resume and name in ("out", "seed"):
-                from sb3_rtw.experiments.config import ConfigError
-
                 raise ConfigError(f"--{name}", f"cannot change a resumed run (its folder and seed are in {source})")
             config[name] = getattr(args, name)
     return train_recipe(
@@ -240,7 +233,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``sb3-rtw``; returns the exit status (0, 2 for a usage or config error, 130 after Ctrl-C)."""
     args = build_parser().parse_args(argv)
     from sb3_rtw.experiments.checkpoints import EXIT_INTERRUPTED, Interrupted
-    from sb3_rtw.experiments.config import ConfigError
 
     try:
         if args.command == "demo":
