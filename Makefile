@@ -1,18 +1,19 @@
 # The README's two commands: `make demo` (the main job) and `make test` (the test suite).
 # Both create or reuse the virtual environment in $(VENV) and install what they need.
+# For the exact stack the published figures were measured with: PIP_CONSTRAINT=constraints.txt make test
 PYTHON ?= python3
 VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.sb3-rtw-installed
 PYTEST_WORKERS ?= 2
 
-.PHONY: demo demo-quick test lint format bench install clean
+.PHONY: demo demo-quick test wheel-check lint format bench install clean
 
 $(PY):
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --upgrade pip
 
-$(STAMP): pyproject.toml | $(PY)
+$(STAMP): pyproject.toml constraints.txt | $(PY)
 	$(PY) -m pip install -e ".[dev,commonroad,ray]"
 	touch $(STAMP)
 
@@ -26,6 +27,10 @@ demo-quick: $(STAMP)
 
 test: $(STAMP)
 	$(PY) -m pytest -n $(PYTEST_WORKERS) -q tests
+
+# the package as a user installs it: sdist -> wheel -> fresh venv, every module imported, demo and recipes run
+wheel-check: $(STAMP)
+	BUILD_PY=$(PY) bash .ci/wheel_check
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .
@@ -41,4 +46,4 @@ bench: $(STAMP)
 	$(PY) benchmarks/bench_learning.py
 
 clean:
-	rm -rf $(VENV) build *.egg-info runs
+	rm -rf $(VENV) build dist *.egg-info runs

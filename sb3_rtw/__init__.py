@@ -7,9 +7,14 @@ The experiments that run it on rtw_drive (the ``sb3-rtw`` command) live in :mod:
 from __future__ import annotations
 
 import importlib
+from importlib.metadata import PackageNotFoundError
+from importlib.metadata import version as _distribution_version
 from typing import Any
 
-__version__ = "0.1.0"
+try:  # the version is written once, in pyproject.toml; both packages read the installed distribution's metadata
+    __version__ = _distribution_version("sb3-rtw")
+except PackageNotFoundError:  # a source tree on sys.path without an install
+    __version__ = "0+unknown"
 
 _LAZY = {
     "GRPO": "sb3_rtw.grpo",

@@ -42,7 +42,9 @@ def test_legacy_model_predicts_as_saved(policy, predictions):
     model = _load(os.path.join(DATA, f"legacy_{policy}.zip"))
     assert model.schedule_state["stage_names"] == ["run", "walk"] and model.schedule_state["done"]
     action, _ = model.predict(predictions[f"{policy}/obs"], deterministic=True)
-    np.testing.assert_allclose(action, predictions[f"{policy}/action"], rtol=0, atol=1e-6)
+    # float32 network outputs: the last bits differ between CPUs and torch kernels (up to 3.8e-6 seen on plans of
+    # tens of metres), so the recorded actions hold within rtol / atol 1e-5, not bit for bit
+    np.testing.assert_allclose(action, predictions[f"{policy}/action"], rtol=1e-5, atol=1e-5)
 
 
 @pytest.mark.parametrize("policy", POLICIES)

@@ -7,12 +7,17 @@
 from __future__ import annotations
 
 import importlib
+from importlib.metadata import PackageNotFoundError
+from importlib.metadata import version as _distribution_version
 from typing import Any
 
 from rtw_drive.registration import register_envs
 from rtw_drive.scenes.scene import Agent, DrivableArea, EgoState, Lane, Scene, SceneValidationError, TrafficLight
 
-__version__ = "0.1.0"
+try:  # the version is written once, in pyproject.toml; both packages read the installed distribution's metadata
+    __version__ = _distribution_version("sb3-rtw")
+except PackageNotFoundError:  # a source tree on sys.path without an install
+    __version__ = "0+unknown"
 
 #: The metrics contract (docs/scoring.md section 8): every scored plan yields at least these keys.
 METRIC_KEYS: tuple[str, ...] = (

@@ -1,11 +1,15 @@
-"""Record ``tests/data/scoring_golden.npz``, the values ``tests/test_scoring_golden.py`` holds the code to, bit for bit.
+"""Record ``tests/data/scoring_golden.npz``, the values ``tests/test_scoring_golden.py`` holds the code to.
 
 For the first 12 seeds of every suite it stores, under ``"{suite}/..."``:
 
 - ``seeds`` and ``plans``: the seeds and 6 fixed plans per scene, (12, 6, 8, 3): the human plan, constant velocity,
   braking at 3 m/s^2, a 3.5 m lane change to the left over 2 s, the human plan plus seeded noise, standing still;
 - ``score/{key}``: every key of ``rtw_drive.score(scenes, plans)``, each (12, 6);
-- ``scene_sha256``: a SHA-256 of the scenes' ``to_dict()`` (JSON, sorted keys);
+- ``scene_sha256``: a SHA-256 of the scenes' ``to_dict()`` (JSON, sorted keys): bit-exact, so it is only
+  compared within one machine (``test_same_bits_twice_in_one_process``), never with the recorded file;
+- ``scene_structure_sha256`` and ``scene_floats``: what is compared across machines instead: a SHA-256 of the
+  scenes' ``to_dict()`` with every float replaced by a placeholder (ids, kinds, counts, lengths: exact), and per
+  scene the count, sum, sum of absolute values and 64 evenly spaced samples of its floats (within a tolerance);
 - ``vec_obs``: the first observations of a 4-env ``DrivingVecEnv`` of the suite seeded with 0.
 
 The file was first recorded with the code of commit 9d42008, before the re-layout of issue 14. Re-record it only
@@ -47,6 +51,34 @@ def fixed_plans(scene: rtw_drive.Scene, rng: np.random.Generator) -> np.ndarray:
     return np.stack(plans)
 
 
+def scene_fingerprint(scenes: list[rtw_drive.Scene]) -> tuple[str, np.ndarray]:
+    """The scenes' structure hash and per-scene float summary (count, sum, sum of |x|, 64 samples), (S, 67)."""
+    structures, summaries = [], []
+    for scene in scenes:
+        floats: list[float] = []
+
+        def strip(value, floats=floats):
+            if isinstance(value, np.ndarray):
+                value = value.tolist()
+            if isinstance(value, dict):
+                return {key: strip(item) for key, item in value.items()}
+            if isinstance(value, (list, tuple)):
+                return [strip(item) for item in value]
+            if isinstance(value, (float, np.floating)):
+                floats.append(float(value))
+                return "<float>"
+            if isinstance(value, np.integer):
+                return int(value)
+            return value
+
+        structures.append(strip(scene.to_dict()))
+        x = np.asarray(floats, dtype=np.float64)
+        samples = x[np.linspace(0, x.size - 1, 64).round().astype(np.int64)] if x.size else np.zeros(64)
+        summaries.append(np.concatenate([[x.size, x.sum(), np.abs(x).sum()], samples]))
+    digest = hashlib.sha256(json.dumps(structures, sort_keys=True).encode()).hexdigest()
+    return digest, np.stack(summaries)
+
+
 def record_suite(suite: str) -> dict[str, np.ndarray]:
     """The recorded values of one suite, keyed without the ``"{suite}/"`` prefix."""
     seeds = rtw_drive.suite_seeds(suite)[:N_SEEDS]
@@ -58,6 +90,9 @@ def record_suite(suite: str) -> dict[str, np.ndarray]:
     out = {"seeds": np.asarray(seeds), "plans": plans}
     out.update({f"score/{key}": np.asarray(value) for key, value in scores.items()})
     out["scene_sha256"] = np.array(hashlib.sha256(dicts.encode()).hexdigest())
+    structure, floats = scene_fingerprint(scenes)
+    out["scene_structure_sha256"] = np.array(structure)
+    out["scene_floats"] = floats
     env = rtw_drive.DrivingVecEnv(num_envs=4, suite=suite)
     env.seed(0)
     out["vec_obs"] = env.reset()
