@@ -18,6 +18,7 @@ import shapely
 
 from rtw_drive.scenes.scene import LIGHT_RED, N_PLAN, N_STATES, Agent, Scene, TrafficLight
 from rtw_drive.scoring.aggregation import epdms_multiplier, pdms_multiplier
+from rtw_drive.scoring.arc_length import locate_on_line
 from rtw_drive.scoring.batch import _Batch, _to_world
 from rtw_drive.scoring.geometry import (
     EGO_HALF_LENGTH,
@@ -235,7 +236,7 @@ def build_cache(scene: Scene, route_lanes: str = DEFAULT_ROUTE_LANES) -> SceneCa
         near_route=near_route,
         lane_tree=shapely.STRtree(lane_polys),
         route=route,
-        start_progress=float(shapely.line_locate_point(route, shapely.Point(*start_center))),
+        start_progress=float(locate_on_line(route, start_center)),
         red_polys=red_polys,
         red_bounds=red_bounds,
         red_steps=red_steps,

@@ -21,6 +21,7 @@ import shapely
 from rtw_drive.scenes.scene import N_PLAN, N_STATES, PLAN_STEP
 from rtw_drive.scenes.vehicle import EGO_FRONT
 from rtw_drive.scoring.aggregation import CONVENTIONS
+from rtw_drive.scoring.arc_length import locate_on_line
 from rtw_drive.scoring.batch import DT, _Batch, _to_world
 from rtw_drive.scoring.geometry import (
     EGO_HALF_LENGTH,
@@ -269,7 +270,7 @@ def _score_batch(batch: _Batch, cidx: np.ndarray, states: np.ndarray) -> dict[st
     out["ddc"] = direction.driving_direction_compliance(direction.oncoming_distance(centers, ~on_route & ~in_inter))
     out["ddc_v1_1"] = direction.driving_direction_compliance(direction.oncoming_distance(centers, ~on_route))
     out["tlc"] = traffic_light.traffic_light_compliance(_red_light(batch, cidx, states, centers))
-    end = shapely.line_locate_point(batch.routes[cidx], shapely.points(centers[:, -1]))
+    end = locate_on_line(batch.routes[cidx], centers[:, -1])
     out["progress"] = np.maximum(end - batch.start_progress[cidx], 0.0)
     out["ttc"], out["ttc_epdms"] = _ttc(batch, pairs, cidx, states, centers, geo, overlaps)
     out["lk"] = _lane_keeping(batch, cidx, centers, codes, geo)

@@ -40,6 +40,7 @@ import shapely.ops
 
 from rtw_drive.scenes.scene import N_STATES, Lane, Scene
 from rtw_drive.scenes.vehicle import EGO_LENGTH, EGO_WIDTH
+from rtw_drive.scoring.arc_length import first_nearest_arc
 from rtw_drive.scoring.geometry import ego_box_centers, ego_corners, lane_polygon, wrap_angle
 from rtw_drive.scoring.route_lanes import DEFAULT_ROUTE_LANES, on_route_lane_ids
 
@@ -78,6 +79,7 @@ class Path:
         self.length = float(self.arc[-1])
         self.line = shapely.LineString(self.xy)
         shapely.prepare(self.line)
+        self.simple = bool(shapely.is_simple(self.line))  # else projections may tie (rtw_drive.scoring.arc_length)
 
     def poses(self, arc: np.ndarray) -> np.ndarray:
         """(..., 3) poses at arc lengths ``arc`` (clipped to the path)."""
@@ -87,8 +89,11 @@ class Path:
         return np.stack([x, y, wrap_angle(np.interp(s, self.arc, self.heading))], axis=-1)
 
     def project(self, xy: np.ndarray) -> np.ndarray:
-        """Arc lengths of the nearest points of the path to (K, 2) points."""
-        return shapely.line_locate_point(self.line, shapely.points(np.asarray(xy, dtype=np.float64).reshape(-1, 2)))
+        """Arc lengths of the nearest points of the path to (K, 2) points (ties toward the path's start)."""
+        xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
+        if self.simple:
+            return shapely.line_locate_point(self.line, shapely.points(xy))
+        return first_nearest_arc(self.xy, xy)
 
     def corridor(self, start: float, length: float, width: float) -> shapely.Geometry:
         """The vertices with arc length in [start, start + length] as a polyline, buffered by width / 2."""

@@ -32,6 +32,7 @@ import shapely
 
 from rtw_drive.scenes.scene import DT, N_STATES, Scene
 from rtw_drive.scenes.vehicle import EGO_FRONT
+from rtw_drive.scoring.arc_length import locate_on_line
 from rtw_drive.scoring.geometry import (
     EGO_HALF_LENGTH,
     EGO_HALF_WIDTH,
@@ -264,7 +265,7 @@ class ForecastScorer:
         self.nc = _no_collision(forecast, keep, self.states, self.centers, self.flags)
         self.dac = np.where(self.flags.off_road.any(axis=1), 0.0, 1.0)
         self._ttc_rows = _ttc_violations(forecast, keep, self.states, self.centers, self.flags)
-        ends = shapely.line_locate_point(smap.route, shapely.points(self.centers[:, [0, -1]].reshape(-1, 2)))
+        ends = locate_on_line(smap.route, self.centers[:, [0, -1]].reshape(-1, 2))
         self.progress = np.maximum(ends[1::2] - ends[0::2], 0.0) if p else np.zeros(0)
 
     def ttc(self, last_state: int) -> np.ndarray:

@@ -38,6 +38,24 @@ def ego_center(x: float, y: float, h: float) -> tuple[float, float]:
     return (x + np.cos(h) * CENTER_OFFSET, y + np.sin(h) * CENTER_OFFSET)
 
 
+def line_position(line: LineString, x: float, y: float, tolerance: float = 1e-9) -> float:
+    """Arc length of the point of ``line`` nearest to (x, y); among points equally near (within ``tolerance`` m, as
+    on a line that runs back over itself) the one nearest the line's start (docs/scoring.md section 3)."""
+    best: list[tuple[float, float]] = []  # (distance, arc length) per segment
+    start = 0.0
+    coords = list(line.coords)
+    for (ax, ay), (bx, by) in itertools.pairwise(coords):
+        dx, dy = bx - ax, by - ay
+        length = float(np.hypot(dx, dy))
+        r = 0.0 if length == 0.0 else min(max(((x - ax) * dx + (y - ay) * dy) / (length * length), 0.0), 1.0)
+        best.append((float(np.hypot(x - (ax + r * dx), y - (ay + r * dy))), start + r * length))
+        start += length
+    if not best:
+        return 0.0
+    nearest = min(d for d, _ in best)
+    return next(s for d, s in best if d <= nearest + tolerance)
+
+
 def box_polygon(x: float, y: float, h: float, length: float, width: float) -> Polygon:
     """An oriented box from its centre."""
     c, s = np.cos(h), np.sin(h)
@@ -238,7 +256,7 @@ class SceneMap:
 
     def route_position(self, x: float, y: float) -> float:
         """Arc length of the point's projection on the route centreline."""
-        return float(self.route.project(Point(x, y)))
+        return line_position(self.route, x, y)
 
 
 __all__ = [
@@ -250,6 +268,7 @@ __all__ = [
     "ego_corners",
     "ego_polygon",
     "lane_polygon",
+    "line_position",
     "on_route_lane_ids",
     "relative_angle",
     "runs_same_way",

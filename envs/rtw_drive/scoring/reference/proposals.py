@@ -31,7 +31,7 @@ from rtw_drive.scoring.reference.constants import (
     SPEED_FRACTIONS,
     TRAJECTORY_STEPS,
 )
-from rtw_drive.scoring.reference.map import SceneMap, ego_center, ego_polygon
+from rtw_drive.scoring.reference.map import SceneMap, ego_center, ego_polygon, line_position
 from rtw_drive.scoring.reference.observation import Observation, forecast_observation
 from rtw_drive.scoring.reference.subscores import score_together
 from rtw_drive.scoring.reference.tracking import ego_start
@@ -65,7 +65,7 @@ class Path:
         return out
 
     def project(self, x: float, y: float) -> float:
-        return float(self.line.project(Point(x, y)))
+        return line_position(self.line, x, y)
 
     def ahead(self, start: float, end: float) -> LineString:
         """The vertices between arc lengths ``start`` and ``end`` (clipped to the path); shapely's substring where
