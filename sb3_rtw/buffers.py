@@ -60,6 +60,50 @@ def group_advantages(
     return advantages, zero_std
 
 
+def group_spread(returns: np.ndarray) -> np.ndarray:
+    """The unbiased standard deviation of each group's returns ``(n_groups,)`` (0 for an all-equal group)."""
+    returns = np.asarray(returns, dtype=np.float64)
+    spread = returns.std(axis=1, ddof=1)
+    spread[np.ptp(returns, axis=1) == 0] = 0.0
+    return spread
+
+
+def multi_objective_advantages(
+    components: dict[str, np.ndarray],
+    weights: dict[str, float] | None = None,
+    scale_rewards: str = "group",
+    advantage_eps: float = 1e-4,
+) -> np.ndarray:
+    """GDPO's advantages of several rewards: normalise each reward within its group, sum with weights, then
+    normalise the sum over the batch::
+
+        A_k   = group_advantages(R_k)                     (per reward, ``scale_rewards``, zero for equal groups)
+        A_sum = sum_k w_k * A_k
+        A     = (A_sum - mean(A_sum)) / (std(A_sum) + eps)   over the whole batch
+
+    :param components: reward name -> returns ``(n_groups, group_size)``
+    :param weights: reward name -> weight (1.0 for a name it lacks); None weighs every reward 1.0
+    :param scale_rewards: the per-reward scaling of :func:`group_advantages`
+    :param advantage_eps: added to the standard deviations
+    :return: advantages ``(n_groups, group_size)``; a group with no spread in any reward gets exactly 0
+    """
+    if not components:
+        raise ValueError("components must hold at least one reward (name -> (n_groups, group_size) returns)")
+    weights = weights or {}
+    total = None
+    flat = True
+    for name, returns in components.items():
+        advantages, zero_std = group_advantages(returns, scale_rewards, advantage_eps)
+        flat = flat & zero_std
+        weighted = float(weights.get(name, 1.0)) * advantages
+        total = weighted if total is None else total + weighted
+    assert total is not None
+    if total.size > 1:
+        total = (total - total.mean()) / (total.std(ddof=1) + advantage_eps)
+    total[flat] = 0.0
+    return total
+
+
 class GroupRolloutBuffer:
     """Variable-length buffer of env steps for one GRPO update.
 
@@ -137,6 +181,27 @@ class GroupRolloutBuffer:
         adv = th.as_tensor(np.asarray(episode_advantages, dtype=np.float32).reshape(-1), device=self.device)
         self.advantages = adv[self.episode_ids]
         self.group_ids = th.div(self.episode_ids, group_size, rounding_mode="floor")
+
+    def keep_groups(self, keep: np.ndarray, group_size: int) -> None:
+        """Keep only the steps of the groups where ``keep`` (one bool per group, by episode id // group_size) is
+        True, and number the kept episodes 0, 1, ... in their order (call after :meth:`finalize`, before
+        :meth:`compute_advantages`); dynamic sampling drops the groups without reward spread this way."""
+        assert self.episode_ids is not None, "call finalize() first"
+        keep = np.asarray(keep, dtype=bool)
+        kept_episodes = np.flatnonzero(np.repeat(keep, group_size))
+        new_id = np.full(len(keep) * group_size, -1, dtype=np.int64)
+        new_id[kept_episodes] = np.arange(len(kept_episodes))
+        episode_ids = self.episode_ids.cpu().numpy()
+        rows = np.flatnonzero(new_id[episode_ids] >= 0)
+        idx = th.as_tensor(rows, device=self.device)
+        if isinstance(self.observations, dict):
+            self.observations = {key: value[idx] for key, value in self.observations.items()}
+        else:
+            self.observations = self.observations[idx]  # type: ignore[index]
+        self.raw = self.raw[idx]  # type: ignore[index]
+        self.old_log_prob = self.old_log_prob[idx]  # type: ignore[index]
+        self.episode_ids = th.as_tensor(new_id[episode_ids[rows]], device=self.device)
+        self.size = len(rows)
 
     def _index(self, idx: th.Tensor) -> GroupRolloutBufferSamples:
         if isinstance(self.observations, dict):

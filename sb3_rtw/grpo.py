@@ -39,10 +39,11 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedul
 from stable_baselines3.common.utils import FloatSchedule, obs_as_tensor, safe_mean
 from stable_baselines3.common.vec_env import VecEnv
 
-from sb3_rtw.buffers import GroupRolloutBuffer, group_advantages
+from sb3_rtw.buffers import GroupRolloutBuffer, group_advantages, group_spread, multi_objective_advantages
 from sb3_rtw.grpo_params import FOREIGN_NAMES, KL_ESTIMATORS, LOSS_TYPES, check_params, unexpected_keywords
 from sb3_rtw.policies import POLICY_ALIASES, PlannerPolicy, RunWalkPolicy, resolve_optimizer_class
 from sb3_rtw.replay import GroupReplay, env_query_seeds, take_row, unwrap_base_vec_env
+from sb3_rtw.rewards import REWARD_COMPONENTS_KEY
 
 SelfGRPO = TypeVar("SelfGRPO", bound="GRPO")
 
@@ -74,8 +75,8 @@ class GRPO(BaseAlgorithm):
     :param beta: weight of the KL penalty to the reference policy; 0 keeps no reference. May be changed
         between updates (``model.beta = ...``)
     :param loss_type: how per-token terms are averaged: "grpo" (mean over each sample's tokens, then over
-        samples), "bnpo" (sum over all tokens / token count), "dr_grpo" (sum / (minibatch_size * n_tokens), a
-        constant)
+        samples), "bnpo" (sum over the minibatch's tokens / their count), "dr_grpo" (sum / (minibatch_size *
+        n_tokens), a constant), "dapo" (sum / the number of tokens in the whole batch, as TRL's "dapo")
     :param scale_rewards: advantage scaling: "group" (group std), "batch" (batch std), "none" (centred only);
         TRL's booleans are accepted (True is "group", False is "none")
     :param advantage_eps: added to the std when scaling advantages
@@ -84,6 +85,23 @@ class GRPO(BaseAlgorithm):
         "exact" (the policy's closed-form KL, ``policy.kl``). Both are logged whenever a reference exists
     :param ent_coef: entropy bonus coefficient (0: entropy only logged)
     :param replay: how group members get identical starts: "auto", "seed" or "clone" (see :mod:`sb3_rtw.replay`)
+    :param dynamic_sampling: DAPO's dynamic sampling: None (train on every group), "filter" (drop the groups whose
+        reward spread is at most ``dynamic_sampling_std``: they have zero advantage) or "resample" (collect fresh
+        queries until the rollout holds ``batch_size`` informative groups, then drop the rest)
+    :param dynamic_sampling_std: the largest within-group standard deviation of the return that counts as no spread
+        (0: only all-equal groups; raise it for continuous rewards)
+    :param max_resample_rollouts: with "resample", the most extra query batches collected per update
+    :param importance_sampling_level: "token" (one ratio per token, PPO / GRPO) or "sequence" (GSPO: one ratio per
+        sample, the geometric mean of its per-token ratios, clipped per sample)
+    :param reward_weights: weights of the reward components the env reports in ``info["reward_components"]``
+        (name -> weight, 1.0 for a name it lacks), used by ``multi_objective_aggregation="normalize_then_sum"``
+    :param multi_objective_aggregation: with reward components: "sum_then_normalize" (the group advantage of the
+        episode return, which the stage wrapper makes the weighted sum) or "normalize_then_sum" (GDPO: each
+        component normalised within its group, weighted, summed, then normalised over the batch)
+    :param sync_ref_model: move the KL reference towards the policy every ``ref_model_sync_steps`` optimizer steps
+        (TRL's reference sync): ``ref <- alpha * policy + (1 - alpha) * ref``
+    :param ref_model_sync_steps: optimizer steps between reference syncs
+    :param ref_model_mixup_alpha: ``alpha`` of the reference sync, in [0, 1]
     :param stats_window_size: window size for the rollout logging (Monitor episode returns)
     :param tensorboard_log: the log location for tensorboard (if None, no logging)
     :param policy_kwargs: additional arguments passed to the policy on creation
@@ -117,6 +135,15 @@ class GRPO(BaseAlgorithm):
         kl_estimator: str = "k3",
         ent_coef: float = 0.0,
         replay: str = "auto",
+        dynamic_sampling: str | None = None,
+        dynamic_sampling_std: float = 0.0,
+        max_resample_rollouts: int = 4,
+        importance_sampling_level: str = "token",
+        reward_weights: dict[str, float] | None = None,
+        multi_objective_aggregation: str = "sum_then_normalize",
+        sync_ref_model: bool = False,
+        ref_model_sync_steps: int = 512,
+        ref_model_mixup_alpha: float = 0.6,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
         policy_kwargs: dict[str, Any] | None = None,
@@ -159,6 +186,15 @@ class GRPO(BaseAlgorithm):
             kl_estimator=kl_estimator,
             ent_coef=ent_coef,
             replay=replay,
+            dynamic_sampling=dynamic_sampling,
+            dynamic_sampling_std=dynamic_sampling_std,
+            max_resample_rollouts=max_resample_rollouts,
+            importance_sampling_level=importance_sampling_level,
+            reward_weights=reward_weights,
+            multi_objective_aggregation=multi_objective_aggregation,
+            sync_ref_model=sync_ref_model,
+            ref_model_sync_steps=ref_model_sync_steps,
+            ref_model_mixup_alpha=ref_model_mixup_alpha,
         )
         if _takes_noise(self.policy_class):
             # recorded, so that a model saved before RunWalkPolicy had the option (smooth noise by default for
@@ -178,6 +214,15 @@ class GRPO(BaseAlgorithm):
         self.kl_estimator = kl_estimator
         self.ent_coef = float(ent_coef)
         self.replay = replay
+        self.dynamic_sampling = dynamic_sampling
+        self.dynamic_sampling_std = float(dynamic_sampling_std)
+        self.max_resample_rollouts = int(max_resample_rollouts)
+        self.importance_sampling_level = importance_sampling_level
+        self.reward_weights = None if reward_weights is None else {str(k): float(v) for k, v in reward_weights.items()}
+        self.multi_objective_aggregation = multi_objective_aggregation
+        self.sync_ref_model = bool(sync_ref_model)
+        self.ref_model_sync_steps = int(ref_model_sync_steps)
+        self.ref_model_mixup_alpha = float(ref_model_mixup_alpha)
 
         self.ref_policy: PlannerPolicy | None = None
         #: state of a stage schedule (sb3_rtw.schedule), saved with the model
@@ -188,6 +233,8 @@ class GRPO(BaseAlgorithm):
         #: (batch_size, group_size) episode returns and final info["metrics"] of the last rollout
         self.last_group_rewards: np.ndarray | None = None
         self.last_group_metrics: dict[str, np.ndarray] = {}
+        #: (batch_size, group_size) episode returns of each reward component the env reported (info["reward_components"])
+        self.last_group_components: dict[str, np.ndarray] = {}
         self._epoch_order: np.ndarray | None = None
         self._epoch_pos = 0
         self._query_seeds_key: str | None = None
@@ -261,16 +308,34 @@ class GRPO(BaseAlgorithm):
         if optimizer_class is not None or optimizer_kwargs is not None:
             self.policy_kwargs = {**self.policy_kwargs, "optimizer_class": cls, "optimizer_kwargs": kwargs}
 
-    def reanchor_reference(self) -> None:
-        """Make the KL reference a frozen copy of the current policy (created if there is none yet)."""
+    def reanchor_reference(self, alpha: float = 1.0) -> None:
+        """Move the KL reference to the current policy: ``ref <- alpha * policy + (1 - alpha) * ref`` per weight.
+
+        ``alpha=1`` (default) makes it a frozen copy of the policy (created if there is none yet), as the stage
+        schedule does at a switch; ``sync_ref_model=True`` calls it every ``ref_model_sync_steps`` optimizer steps
+        with ``alpha=ref_model_mixup_alpha`` (TRL's reference sync).
+
+        :param alpha: the policy's share in the new reference weights, in [0, 1]
+        """
+        if not (0.0 <= float(alpha) <= 1.0):
+            raise ValueError(f"alpha must be in [0, 1] (1: copy the policy), got {alpha!r}")
         if self.ref_policy is None:
             ref = copy.deepcopy(self.policy)
             ref.optimizer = None  # type: ignore[assignment]
             ref.requires_grad_(False)
             ref.set_training_mode(False)
             self.ref_policy = ref
-        else:
+        elif alpha == 1.0:
             self.ref_policy.load_state_dict(self.policy.state_dict())
+        else:
+            with th.no_grad():
+                policy_state = self.policy.state_dict()
+                for name, ref_value in self.ref_policy.state_dict().items():
+                    value = policy_state[name]
+                    if ref_value.is_floating_point():
+                        ref_value.mul_(1.0 - alpha).add_(value, alpha=alpha)
+                    else:
+                        ref_value.copy_(value)
 
     # --------------------------------------------------------- save / load
     def _excluded_save_params(self) -> list[str]:
@@ -430,18 +495,83 @@ class GRPO(BaseAlgorithm):
         replay = self._get_replay(env)
         buffer = self.rollout_buffer
         buffer.reset()
-        n_slots, group_size = env.num_envs, self.group_size
         n_queries = self._rollout_queries()
-        query_seeds = self._next_query_seeds(env, n_queries)
-        n_episodes = n_queries * group_size
-        episode_returns = np.zeros(n_episodes, dtype=np.float64)
-        episode_lengths = np.zeros(n_episodes, dtype=np.int64)
-        episode_metrics: dict[str, np.ndarray] = {}
-        n_discarded = 0
+        groups = _RolloutGroups(self.group_size)
 
         callback.on_rollout_start()
         # after the callbacks' rollout-start work (a stage switch): the schedule state a save during the rollout writes
         self._rollout_start["schedule_state"] = copy.deepcopy(self.schedule_state)  # type: ignore[index]
+        # dynamic sampling (DAPO): "resample" collects fresh queries until the batch holds n_queries informative
+        # groups, at most max_resample_rollouts extra times; "filter" and "resample" then drop the other groups
+        resample_rollouts = 0
+        while True:
+            query_seeds = self._next_query_seeds(env, n_queries)
+            if not self._collect_groups(env, callback, replay, query_seeds, groups):
+                return False
+            informative = int(np.sum(self._informative_groups(groups)))
+            if self.dynamic_sampling != "resample" or informative >= n_queries:
+                break
+            if resample_rollouts >= self.max_resample_rollouts:
+                break
+            resample_rollouts += 1
+
+        buffer.finalize()
+        group_returns = groups.returns()
+        components = groups.components()
+        informative_mask = self._informative_groups(groups)
+        advantages, zero_std = self._advantages(group_returns, components)
+        keep = np.ones(len(group_returns), dtype=bool)
+        if self.dynamic_sampling is not None:
+            keep = informative_mask.copy()
+            if self.dynamic_sampling == "resample":  # the first n_queries informative groups, as DAPO fills its batch
+                keep[np.flatnonzero(keep)[n_queries:]] = False
+            buffer.keep_groups(keep, self.group_size)
+            if keep.any():  # re-normalise over the kept groups where the scaling is batch-wide
+                advantages, _ = self._advantages(group_returns[keep], {k: v[keep] for k, v in components.items()})
+            else:
+                advantages = np.zeros((0, self.group_size))
+        if buffer.size > 0:
+            buffer.compute_advantages(advantages, self.group_size)
+        self.last_group_rewards = group_returns
+        self.last_group_metrics = groups.metrics()
+        self.last_group_components = components
+        self._episode_length_estimate = float(np.mean(groups.lengths()))
+
+        n_groups = len(group_returns)
+        self.logger.record("rollout/reward_std", float(np.mean(group_returns.std(axis=1, ddof=1))))
+        self.logger.record("rollout/frac_reward_zero_std", float(np.mean(zero_std)))
+        self.logger.record("rollout/group_ep_rew_mean", float(np.mean(group_returns)))
+        self.logger.record("rollout/group_ep_len_mean", float(np.mean(groups.lengths())))
+        self.logger.record("rollout/discarded_step_frac", groups.n_discarded / max(1, groups.n_discarded + groups.n_steps))
+        if self.dynamic_sampling is not None:
+            self.logger.record("rollout/frac_groups_dropped", float(1.0 - keep.sum() / n_groups))
+            self.logger.record("rollout/resample_rollouts", resample_rollouts)
+            self.logger.record("rollout/frac_groups_resampled", float((n_groups - n_queries) / n_groups))
+        if self._query_seeds_key is not None:
+            self.logger.record("rollout/epoch", self.epoch_progress)
+        for key, value in self.last_group_metrics.items():
+            if np.any(np.isfinite(value)):
+                self.logger.record(f"rollout/{key}", float(np.nanmean(value)))
+        for name, value in components.items():
+            self.logger.record(f"rollout/reward/{name}_mean", float(np.mean(value)))
+            self.logger.record(f"rollout/reward/{name}_std", float(np.std(value, ddof=1)) if value.size > 1 else 0.0)
+
+        callback.update_locals(locals())
+        callback.on_rollout_end()
+        return True
+
+    def _collect_groups(
+        self, env: VecEnv, callback: BaseCallback, replay: GroupReplay, query_seeds: np.ndarray, groups: _RolloutGroups
+    ) -> bool:
+        """Run ``group_size`` episodes of every query in ``query_seeds``, in waves over the env slots, into the
+        rollout buffer and ``groups`` (episode ids continue after the groups already collected this rollout).
+
+        :return: False if a callback stopped training
+        """
+        buffer = self.rollout_buffer
+        n_slots, group_size = env.num_envs, self.group_size
+        first_episode = groups.add_queries(len(query_seeds))
+        n_episodes = len(query_seeds) * group_size
         replay.begin_rollout()
         for wave_start in range(0, n_episodes, n_slots):
             wave_episodes = np.arange(wave_start, min(wave_start + n_slots, n_episodes))
@@ -460,16 +590,16 @@ class GRPO(BaseAlgorithm):
                 new_obs, rewards, dones, infos = env.step(clipped_actions)
 
                 slots = np.flatnonzero(active)
+                episodes = first_episode + slot_episode[slots]
                 slot_index = th.as_tensor(slots, device=raw.device)
-                buffer.add(take_row(obs, slots), raw[slot_index], log_prob[slot_index], slot_episode[slots])
-                episode_returns[slot_episode[slots]] += rewards[slots]
-                episode_lengths[slot_episode[slots]] += 1
+                buffer.add(take_row(obs, slots), raw[slot_index], log_prob[slot_index], episodes)
+                groups.add_steps(episodes, rewards[slots], [infos[slot] for slot in slots])
                 self.num_timesteps += len(slots)
-                n_discarded += n_slots - len(slots)
+                groups.n_discarded += n_slots - len(slots)
 
                 finished = slots[dones[slots]]
                 for slot in finished:
-                    _record_metrics(episode_metrics, infos[slot].get("metrics"), int(slot_episode[slot]), n_episodes)
+                    groups.end_episode(int(first_episode + slot_episode[slot]), infos[slot].get("metrics"))
                 active[finished] = False
                 self._update_info_buffer([infos[slot] for slot in finished], dones[finished])
 
@@ -477,29 +607,22 @@ class GRPO(BaseAlgorithm):
                 if not callback.on_step():
                     return False
                 obs = new_obs
-
-        buffer.finalize()
-        group_returns = episode_returns.reshape(n_queries, group_size)
-        advantages, zero_std = group_advantages(group_returns, self.scale_rewards, self.advantage_eps)
-        buffer.compute_advantages(advantages, group_size)
-        self.last_group_rewards = group_returns
-        self.last_group_metrics = {key: value.reshape(n_queries, group_size) for key, value in episode_metrics.items()}
-        self._episode_length_estimate = float(np.mean(episode_lengths))
-
-        self.logger.record("rollout/reward_std", float(np.mean(group_returns.std(axis=1, ddof=1))))
-        self.logger.record("rollout/frac_reward_zero_std", float(np.mean(zero_std)))
-        self.logger.record("rollout/group_ep_rew_mean", float(np.mean(group_returns)))
-        self.logger.record("rollout/group_ep_len_mean", float(np.mean(episode_lengths)))
-        self.logger.record("rollout/discarded_step_frac", n_discarded / max(1, n_discarded + buffer.size))
-        if self._query_seeds_key is not None:
-            self.logger.record("rollout/epoch", self.epoch_progress)
-        for key, value in self.last_group_metrics.items():
-            if np.any(np.isfinite(value)):
-                self.logger.record(f"rollout/{key}", float(np.nanmean(value)))
-
-        callback.update_locals(locals())
-        callback.on_rollout_end()
         return True
+
+    def _informative_groups(self, groups: _RolloutGroups) -> np.ndarray:
+        """Whether each collected group has a reward spread above ``dynamic_sampling_std`` (the spread of the return,
+        or under ``normalize_then_sum`` the largest spread of a reward component)."""
+        components = groups.components() if self.multi_objective_aggregation == "normalize_then_sum" else {}
+        spreads = [group_spread(value) for value in components.values()] or [group_spread(groups.returns())]
+        return np.max(spreads, axis=0) > self.dynamic_sampling_std
+
+    def _advantages(self, group_returns: np.ndarray, components: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+        """Group advantages ``(n_groups, group_size)`` and the zero-spread mask of the returns; under
+        ``multi_objective_aggregation="normalize_then_sum"`` with reward components, GDPO's advantages."""
+        advantages, zero_std = group_advantages(group_returns, self.scale_rewards, self.advantage_eps)
+        if self.multi_objective_aggregation == "normalize_then_sum" and components:
+            advantages = multi_objective_advantages(components, self.reward_weights, self.scale_rewards, self.advantage_eps)
+        return advantages, zero_std
 
     # --------------------------------------------------------------- train
     def train(self) -> None:
@@ -527,17 +650,35 @@ class GRPO(BaseAlgorithm):
 
         n_tokens = self.policy.n_tokens
         nominal_samples = self.minibatch_size or buffer.size
+        batch_tokens = buffer.size * n_tokens  # loss_type="dapo": the tokens of the whole batch
         stats: dict[str, list[float]] = {
             key: []
-            for key in ("loss", "policy_loss", "kl_ref", "kl_ref_exact", "approx_kl", "clip_fraction", "entropy", "grad_norm")
+            for key in (
+                "loss",
+                "policy_loss",
+                "kl_ref",
+                "kl_ref_exact",
+                "approx_kl",
+                "clip_fraction",
+                "clip_ratio_low",
+                "clip_ratio_high",
+                "entropy",
+                "grad_norm",
+            )
         }
+        # effective samples: the env steps of the update whose advantage is not zero (the others give no gradient)
+        self.logger.record("train/effective_samples", int((buffer.advantages != 0).sum()) if buffer.size else 0)
+        if buffer.size == 0:  # dynamic sampling dropped every group: nothing to learn from this rollout
+            self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
+            return
         for _ in range(self.n_epochs):
             for batch in buffer.get(self.minibatch_size, self._rng):
                 log_prob, entropy = self.policy.log_prob_and_entropy(batch.observations, batch.raw)
-                log_ratio = th.clamp(log_prob - batch.old_log_prob, -MAX_LOG_RATIO, MAX_LOG_RATIO)
+                advantages = batch.advantages.unsqueeze(1)  # (samples, 1)
+                log_ratio = importance_log_ratio(log_prob, batch.old_log_prob, self.importance_sampling_level)
                 ratio = th.exp(log_ratio)
-                advantages = batch.advantages.unsqueeze(1)
-                surrogate = th.min(ratio * advantages, th.clamp(ratio, 1.0 - clip_low, 1.0 + clip_high) * advantages)
+                clipped_ratio = th.clamp(ratio, 1.0 - clip_low, 1.0 + clip_high)
+                surrogate = th.min(ratio * advantages, clipped_ratio * advantages).expand(-1, n_tokens)
 
                 kl_k3 = kl_exact = None
                 if ref_policy is not None:
@@ -553,8 +694,8 @@ class GRPO(BaseAlgorithm):
                 else:
                     per_token_loss = -surrogate
 
-                loss = self._aggregate(per_token_loss, nominal_samples, n_tokens)
-                policy_loss = self._aggregate(-surrogate, nominal_samples, n_tokens)
+                loss = self._aggregate(per_token_loss, nominal_samples, n_tokens, batch_tokens)
+                policy_loss = self._aggregate(-surrogate, nominal_samples, n_tokens, batch_tokens)
                 if self.ent_coef > 0 and entropy is not None:
                     loss = loss - self.ent_coef * entropy.mean()
 
@@ -570,6 +711,8 @@ class GRPO(BaseAlgorithm):
                 grad_norm = th.nn.utils.clip_grad_norm_(self.policy.parameters(), max_norm)
                 self.policy.optimizer.step()
                 self._n_updates += 1
+                if self.sync_ref_model and self.ref_policy is not None and self._n_updates % self.ref_model_sync_steps == 0:
+                    self.reanchor_reference(alpha=self.ref_model_mixup_alpha)  # TRL's sync_ref_model
 
                 with th.no_grad():
                     stats["loss"].append(loss.item())
@@ -577,6 +720,9 @@ class GRPO(BaseAlgorithm):
                     stats["approx_kl"].append(((ratio - 1.0) - log_ratio).mean().item())
                     clipped = (ratio < 1.0 - clip_low) | (ratio > 1.0 + clip_high)
                     stats["clip_fraction"].append(clipped.float().mean().item())
+                    # where the clip is active (TRL's clip_ratio/low_mean, high_mean): the gradient is cut there
+                    stats["clip_ratio_low"].append(((ratio < 1.0 - clip_low) & (advantages < 0)).float().mean().item())
+                    stats["clip_ratio_high"].append(((ratio > 1.0 + clip_high) & (advantages > 0)).float().mean().item())
                     stats["grad_norm"].append(float(grad_norm))
                     if kl_k3 is not None and kl_exact is not None:
                         stats["kl_ref"].append(kl_k3.mean().item())
@@ -592,12 +738,17 @@ class GRPO(BaseAlgorithm):
         self.logger.record("train/clip_range_high", clip_high)
         self.logger.record("train/beta", beta)
 
-    def _aggregate(self, per_token: th.Tensor, nominal_samples: int, n_tokens: int) -> th.Tensor:
-        """Reduce a ``(samples, n_tokens)`` per-token loss to a scalar as ``loss_type`` says."""
+    def _aggregate(
+        self, per_token: th.Tensor, nominal_samples: int, n_tokens: int, batch_tokens: int | None = None
+    ) -> th.Tensor:
+        """Reduce a ``(samples, n_tokens)`` per-token loss to a scalar as ``loss_type`` says (``batch_tokens``: the
+        tokens of the whole batch, for "dapo"; None: those of ``per_token``)."""
         if self.loss_type == "grpo":
             return per_token.mean(dim=1).mean()
         if self.loss_type == "bnpo":
             return per_token.sum() / per_token.numel()
+        if self.loss_type == "dapo":
+            return per_token.sum() / (per_token.numel() if batch_tokens is None else batch_tokens)
         return per_token.sum() / (nominal_samples * n_tokens)
 
     # --------------------------------------------------------------- learn
@@ -750,18 +901,80 @@ def query_seeds_key(seeds: np.ndarray) -> str:
     return f"{len(seeds)}:{hashlib.sha256(seeds.tobytes()).hexdigest()[:32]}"
 
 
-def _record_metrics(store: dict[str, np.ndarray], metrics: Any, episode: int, n_episodes: int) -> None:
-    """Store the numeric entries of an episode's final ``info["metrics"]`` (NaN where an episode lacks a key)."""
-    if not metrics:
-        return
-    for key, value in metrics.items():
-        try:
-            number = float(value)
-        except (TypeError, ValueError):
-            continue
-        if key not in store:
-            store[key] = np.full(n_episodes, np.nan)
-        store[key][episode] = number
+def importance_log_ratio(log_prob: th.Tensor, old_log_prob: th.Tensor, level: str = "token") -> th.Tensor:
+    """The log importance ratio of ``(samples, n_tokens)`` log-probabilities, clamped to ``[-MAX_LOG_RATIO, MAX_LOG_RATIO]``.
+
+    ``"token"``: one ratio per token, ``log pi - log pi_old`` ``(samples, n_tokens)`` (PPO, GRPO).
+    ``"sequence"`` (GSPO): one ratio per sample, the geometric mean of its tokens' ratios,
+    ``mean_t(log pi_t - log pi_old_t)`` ``(samples, 1)``; it is clipped per sample. With one token per sample both
+    are the same.
+    """
+    log_ratio = log_prob - old_log_prob
+    if level == "sequence":
+        log_ratio = log_ratio.mean(dim=1, keepdim=True)
+    return th.clamp(log_ratio, -MAX_LOG_RATIO, MAX_LOG_RATIO)
+
+
+class _RolloutGroups:
+    """Per-episode returns, lengths, final metrics and reward components of one rollout's groups (several query
+    batches when dynamic sampling resamples). Episode ``e`` belongs to group ``e // group_size``."""
+
+    def __init__(self, group_size: int) -> None:
+        self.group_size = group_size
+        self.n_episodes = 0
+        self._returns = np.zeros(0, dtype=np.float64)
+        self._lengths = np.zeros(0, dtype=np.int64)
+        self._metrics: dict[str, np.ndarray] = {}
+        self._components: dict[str, np.ndarray] = {}
+        self.n_steps = 0
+        self.n_discarded = 0
+
+    def add_queries(self, n_queries: int) -> int:
+        """Make room for ``n_queries`` more groups; returns the id of their first episode."""
+        first, added = self.n_episodes, n_queries * self.group_size
+        self.n_episodes += added
+        self._returns = np.concatenate([self._returns, np.zeros(added)])
+        self._lengths = np.concatenate([self._lengths, np.zeros(added, dtype=np.int64)])
+        for store, fill in ((self._metrics, np.nan), (self._components, 0.0)):
+            for key in store:
+                store[key] = np.concatenate([store[key], np.full(added, fill)])
+        return first
+
+    def add_steps(self, episodes: np.ndarray, rewards: np.ndarray, infos: list[dict[str, Any]]) -> None:
+        """One env step of the episodes ``episodes``: rewards, and the reward components in ``info``."""
+        self._returns[episodes] += rewards
+        self._lengths[episodes] += 1
+        self.n_steps += len(episodes)
+        for episode, info in zip(episodes, infos, strict=True):
+            for name, value in (info.get(REWARD_COMPONENTS_KEY) or {}).items():
+                if name not in self._components:
+                    self._components[name] = np.zeros(self.n_episodes)
+                self._components[name][episode] += float(value)
+
+    def end_episode(self, episode: int, metrics: Any) -> None:
+        """Store the numeric entries of an episode's final ``info["metrics"]`` (NaN where an episode lacks a key)."""
+        if not metrics:
+            return
+        for key, value in metrics.items():
+            try:
+                number = float(value)
+            except (TypeError, ValueError):
+                continue
+            if key not in self._metrics:
+                self._metrics[key] = np.full(self.n_episodes, np.nan)
+            self._metrics[key][episode] = number
+
+    def returns(self) -> np.ndarray:
+        return self._returns.reshape(-1, self.group_size)
+
+    def lengths(self) -> np.ndarray:
+        return self._lengths
+
+    def metrics(self) -> dict[str, np.ndarray]:
+        return {key: value.reshape(-1, self.group_size) for key, value in self._metrics.items()}
+
+    def components(self) -> dict[str, np.ndarray]:
+        return {key: value.reshape(-1, self.group_size) for key, value in self._components.items()}
 
 
 def _takes_noise(policy_class: Any) -> bool:
@@ -769,4 +982,13 @@ def _takes_noise(policy_class: Any) -> bool:
     return isinstance(policy_class, type) and issubclass(policy_class, RunWalkPolicy)
 
 
-__all__ = ["FOREIGN_NAMES", "GRPO", "KL_ESTIMATORS", "LOSS_TYPES", "MAX_LOG_RATIO", "TimestepsProgressBar", "query_seeds_key"]
+__all__ = [
+    "FOREIGN_NAMES",
+    "GRPO",
+    "KL_ESTIMATORS",
+    "LOSS_TYPES",
+    "MAX_LOG_RATIO",
+    "TimestepsProgressBar",
+    "importance_log_ratio",
+    "query_seeds_key",
+]

@@ -7,6 +7,8 @@ Kept apart from :mod:`sb3_rtw.grpo` so that the algorithm module reads as the al
 
 from __future__ import annotations
 
+import math
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
@@ -14,8 +16,16 @@ import numpy as np
 from sb3_rtw.buffers import SCALE_REWARDS
 from sb3_rtw.replay import REPLAY_MODES
 
-LOSS_TYPES = ("grpo", "bnpo", "dr_grpo")
+LOSS_TYPES = ("grpo", "bnpo", "dr_grpo", "dapo")
 KL_ESTIMATORS = ("k3", "exact")
+#: ``dynamic_sampling``: None (train on every group), "filter" (drop the groups whose reward spread is at most
+#: ``dynamic_sampling_std``), "resample" (also collect fresh queries until the batch has ``batch_size`` informative groups)
+DYNAMIC_SAMPLING = (None, "filter", "resample")
+#: ``importance_sampling_level``: one ratio per token (PPO / GRPO) or one per sample (GSPO)
+IMPORTANCE_SAMPLING_LEVELS = ("token", "sequence")
+#: ``multi_objective_aggregation``: sum the weighted rewards, then normalise in the group (GRPO), or normalise each
+#: reward in its group, sum with weights and normalise the sum over the batch (GDPO)
+MULTI_OBJECTIVE_AGGREGATIONS = ("sum_then_normalize", "normalize_then_sum")
 #: TRL ``GRPOConfig`` and SB3 ``PPO`` keyword names that GRPO spells differently (or has no use for): the
 #: constructor names GRPO's equivalent in its error instead of a bare "unexpected keyword" (docs/grpo.md has the table)
 FOREIGN_NAMES: dict[str, str] = {
@@ -43,6 +53,21 @@ FOREIGN_NAMES: dict[str, str] = {
     "sde_sample_freq": "GRPO has no state-dependent exploration (sde_sample_freq)",
     "rollout_buffer_class": "GRPO uses its own group rollout buffer",
     "rollout_buffer_kwargs": "GRPO uses its own group rollout buffer",
+    # verl / EasyR1 / DAPO spellings
+    "filter_groups": "verl's algorithm.filter_groups (DAPO's dynamic sampling) is GRPO's dynamic_sampling "
+    "('filter' or 'resample')",
+    "max_num_gen_batches": "verl's filter_groups.max_num_gen_batches is GRPO's max_resample_rollouts "
+    "(extra rollouts per update, with dynamic_sampling='resample')",
+    "loss_agg_mode": "verl's loss_agg_mode is GRPO's loss_type: 'token-mean' is 'dapo', 'seq-mean-token-mean' is "
+    "'grpo', 'seq-mean-token-sum-norm' is 'dr_grpo'",
+    "clip_ratio_low": "verl's clip_ratio_low is GRPO's clip_range",
+    "clip_ratio_high": "verl's clip_ratio_high is GRPO's clip_range_high",
+    "ppo_epochs": "verl's ppo_epochs is GRPO's n_epochs",
+    "rollout_n": "verl's rollout.n (samples per prompt) is GRPO's group_size",
+    "loss_mode": "verl's policy_loss.loss_mode='gspo' is GRPO's importance_sampling_level='sequence'",
+    "kl_coef": "verl's kl_loss_coef / EasyR1's kl_coef is GRPO's beta",
+    "kl_loss_coef": "verl's kl_loss_coef / EasyR1's kl_coef is GRPO's beta",
+    "ref_model_sync_freq": "GRPO (as TRL) spells it ref_model_sync_steps (optimizer steps between reference syncs)",
 }
 
 
@@ -84,8 +109,8 @@ def check_params(**params: Any) -> None:
         raise ValueError(f"beta must be a float >= 0 (0 keeps no reference policy), got {params['beta']!r}")
     if params["loss_type"] not in LOSS_TYPES:
         hint = ""
-        if params["loss_type"] in ("dapo", "cispo", "sapo", "luspo"):
-            hint = " (TRL's 'dapo' divides by the tokens of the batch: that is 'bnpo' here; see docs/grpo.md)"
+        if params["loss_type"] in ("cispo", "sapo", "luspo"):
+            hint = " (see the loss table in docs/grpo.md)"
         raise ValueError(f"loss_type must be one of {LOSS_TYPES}, got {params['loss_type']!r}{hint}")
     if params["scale_rewards"] not in SCALE_REWARDS:
         raise ValueError(f"scale_rewards must be one of {SCALE_REWARDS}, got {params['scale_rewards']!r}")
@@ -100,6 +125,70 @@ def check_params(**params: Any) -> None:
         raise ValueError(f"ent_coef must be a float >= 0, got {params['ent_coef']!r}")
     if params["replay"] not in REPLAY_MODES:
         raise ValueError(f"replay must be one of {REPLAY_MODES}, got {params['replay']!r}")
+    check_dynamic_sampling(params["dynamic_sampling"], params["dynamic_sampling_std"], params["max_resample_rollouts"])
+    if params["importance_sampling_level"] not in IMPORTANCE_SAMPLING_LEVELS:
+        level = params["importance_sampling_level"]
+        raise ValueError(f"importance_sampling_level must be one of {IMPORTANCE_SAMPLING_LEVELS}, got {level!r}")
+    check_multi_objective(params["reward_weights"], params["multi_objective_aggregation"])
+    check_ref_sync(params["sync_ref_model"], params["ref_model_sync_steps"], params["ref_model_mixup_alpha"])
 
 
-__all__ = ["FOREIGN_NAMES", "KL_ESTIMATORS", "LOSS_TYPES", "check_params", "unexpected_keywords"]
+def _is_number(value: Any) -> bool:
+    return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def check_dynamic_sampling(mode: Any, std: Any, max_resample_rollouts: Any, owner: str = "") -> None:
+    """Validate ``dynamic_sampling``, ``dynamic_sampling_std`` and ``max_resample_rollouts``."""
+    if mode not in DYNAMIC_SAMPLING:
+        raise ValueError(f"{owner}dynamic_sampling must be one of {DYNAMIC_SAMPLING}, got {mode!r}")
+    if std is not None and not (_is_number(std) and std >= 0):
+        raise ValueError(
+            f"{owner}dynamic_sampling_std must be a float >= 0 (the largest spread that counts as none), got {std!r}"
+        )
+    extra = max_resample_rollouts
+    if extra is not None and (not isinstance(extra, (int, np.integer)) or isinstance(extra, bool) or extra < 0):
+        raise ValueError(
+            f"{owner}max_resample_rollouts must be an integer >= 0 (extra rollouts per update), got {max_resample_rollouts!r}"
+        )
+
+
+def check_multi_objective(weights: Any, aggregation: Any, owner: str = "") -> None:
+    """Validate ``reward_weights`` (None or a mapping of reward names to finite numbers) and the aggregation."""
+    if aggregation is not None and aggregation not in MULTI_OBJECTIVE_AGGREGATIONS:
+        raise ValueError(
+            f"{owner}multi_objective_aggregation must be one of {MULTI_OBJECTIVE_AGGREGATIONS}, got {aggregation!r}"
+        )
+    if weights is None:
+        return
+    if not isinstance(weights, Mapping) or not weights:
+        raise ValueError(
+            f"{owner}reward_weights must be None or a non-empty mapping of reward names to weights, got {weights!r}"
+        )
+    for name, weight in weights.items():
+        if not isinstance(name, str) or not _is_number(weight):
+            raise ValueError(f"{owner}reward_weights must map reward names (str) to finite numbers, got {name!r}: {weight!r}")
+
+
+def check_ref_sync(sync: Any, steps: Any, alpha: Any, owner: str = "") -> None:
+    """Validate ``sync_ref_model`` (bool), ``ref_model_sync_steps`` (int >= 1) and ``ref_model_mixup_alpha`` ([0, 1])."""
+    if sync is not None and not isinstance(sync, (bool, np.bool_)):
+        raise ValueError(f"{owner}sync_ref_model must be True or False, got {sync!r}")
+    if steps is not None and (not isinstance(steps, (int, np.integer)) or isinstance(steps, bool) or steps < 1):
+        raise ValueError(f"{owner}ref_model_sync_steps must be an integer >= 1 (optimizer steps between syncs), got {steps!r}")
+    if alpha is not None and not (_is_number(alpha) and 0 <= alpha <= 1):
+        raise ValueError(f"{owner}ref_model_mixup_alpha must be a float in [0, 1] (1: copy the policy), got {alpha!r}")
+
+
+__all__ = [
+    "DYNAMIC_SAMPLING",
+    "FOREIGN_NAMES",
+    "IMPORTANCE_SAMPLING_LEVELS",
+    "KL_ESTIMATORS",
+    "LOSS_TYPES",
+    "MULTI_OBJECTIVE_AGGREGATIONS",
+    "check_dynamic_sampling",
+    "check_multi_objective",
+    "check_params",
+    "check_ref_sync",
+    "unexpected_keywords",
+]

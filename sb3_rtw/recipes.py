@@ -20,8 +20,12 @@ recipe                 what it stands for
                        max R_walk`` (:func:`sb3_rtw.rewards.mixed_planning_reward`).
 =====================  ====================================================================================
 
-Lengths are in epochs (passes over the env's query seeds), learning rates and KL weights default to the
-model's own (None). Look recipes up by name with :func:`get_recipe` (the CLI's ``--recipe``).
+Lengths are in epochs (passes over the env's query seeds), or in env steps with ``*_timesteps=`` (an env without
+query seeds); learning rates and KL weights default to the model's own (None). The rewards default to the paper's
+(PDMS for Run, the gated endpoint reward for Walk); ``run_reward=`` / ``walk_reward=`` take the user's own for any
+env (a callable of its ``info["metrics"]``, ``"key:<metrics key>"``, or a list / mapping of several with
+``*_reward_weights=``), docs/run_then_walk.md has an example. Look recipes up by name with :func:`get_recipe`
+(the CLI's ``--recipe``).
 :func:`release_grpo_kwargs` gives the GRPO settings of the paper's released training code.
 """
 
@@ -35,20 +39,34 @@ from typing import Any
 from sb3_rtw.rewards import WALK_PRESETS
 from sb3_rtw.stages import Stage
 
+#: the Walk rewards that take the endpoint step ``delta`` and decrement ``eta``
+_ENDPOINT_REWARDS = ("walk", *WALK_PRESETS)
+
+
+def _length(epochs: float | None, timesteps: int | None) -> tuple[float | None, int | None]:
+    """A stage's length: ``timesteps`` when given (the epochs are then not used), else ``epochs``."""
+    return (None, int(timesteps)) if timesteps is not None else (epochs, None)
+
 
 def _run_stage(
-    epochs: float,
+    epochs: float | None,
     learning_rate: float | None,
     beta: float | None,
     lr_schedule: str,
     reanchor: bool = True,
     reset_optimizer: bool = False,
+    reward: Any = "run",
+    timesteps: int | None = None,
+    reward_weights: Any = None,
 ) -> Stage:
-    """The Run stage: the PDMS reward."""
+    """The Run stage: the PDMS reward (or the user's)."""
+    epochs, timesteps = _length(epochs, timesteps)
     return Stage(
         "run",
-        "run",
+        reward,
         epochs=epochs,
+        timesteps=timesteps,
+        reward_weights=reward_weights,
         learning_rate=learning_rate,
         lr_schedule=lr_schedule,
         beta=beta,
@@ -59,8 +77,8 @@ def _run_stage(
 
 def _walk_stage(
     name: str,
-    walk_reward: str,
-    epochs: float,
+    walk_reward: Any,
+    epochs: float | None,
     learning_rate: float | None,
     beta: float | None,
     lr_schedule: str,
@@ -68,17 +86,24 @@ def _walk_stage(
     eta: float,
     reanchor: bool = True,
     reset_optimizer: bool = False,
+    timesteps: int | None = None,
+    reward_weights: Any = None,
 ) -> Stage:
-    """A Walk stage: the gated endpoint reward ``walk_reward`` with endpoint step ``delta`` and decrement ``eta``."""
+    """A Walk stage: the gated endpoint reward ``walk_reward`` with endpoint step ``delta`` and decrement ``eta``
+    (or the user's reward, to which ``delta`` and ``eta`` do not apply)."""
+    epochs, timesteps = _length(epochs, timesteps)
+    endpoint = isinstance(walk_reward, str) and walk_reward in _ENDPOINT_REWARDS
     return Stage(
         name,
         walk_reward,
         epochs=epochs,
+        timesteps=timesteps,
         learning_rate=learning_rate,
         lr_schedule=lr_schedule,
         beta=beta,
         reanchor=reanchor,
-        reward_kwargs={"delta": delta, "eta": eta},
+        reward_kwargs={"delta": delta, "eta": eta} if endpoint else None,
+        reward_weights=reward_weights,
         reset_optimizer=reset_optimizer,
     )
 
@@ -88,7 +113,7 @@ def run_then_walk(
     walk_epochs: float = 2,
     delta: float = 10.0,
     eta: float = 0.2,
-    walk_reward: str = "walk",
+    walk_reward: Any = "walk",
     run_learning_rate: float | None = None,
     walk_learning_rate: float | None = None,
     run_beta: float | None = None,
@@ -96,6 +121,11 @@ def run_then_walk(
     lr_schedule: str = "constant",
     reanchor: bool = True,
     reset_optimizer: bool = True,
+    run_reward: Any = "run",
+    run_timesteps: int | None = None,
+    walk_timesteps: int | None = None,
+    run_reward_weights: Any = None,
+    walk_reward_weights: Any = None,
 ) -> list[Stage]:
     """Run, then Walk: the paper's schedule.
 
@@ -110,7 +140,9 @@ def run_then_walk(
     :param delta: Walk endpoint step in metres
     :param eta: Walk endpoint decrement per step
     :param walk_reward: the Walk reward: ``"walk"`` or an ablation preset (``"walk_dac"``, ``"walk_dac_nc_ttc"``,
-        ``"walk_released"``, see :data:`sb3_rtw.rewards.WALK_PRESETS`)
+        ``"walk_released"``, see :data:`sb3_rtw.rewards.WALK_PRESETS`), which take ``delta`` and ``eta``; or the
+        user's own: anything :class:`~sb3_rtw.stages.Stage` takes (a callable of the env's ``info["metrics"]``,
+        ``"key:<metrics key>"``, a list / mapping of several)
     :param run_learning_rate: Run's learning rate (None: the model's)
     :param walk_learning_rate: Walk's learning rate (None: the model's)
     :param run_beta: Run's KL weight (None: the model's)
@@ -119,9 +151,22 @@ def run_then_walk(
     :param reanchor: anchor Walk's KL reference to the Run checkpoint (the paper); False keeps the SFT policy
         as Walk's reference (the KL ablation)
     :param reset_optimizer: start Walk with a fresh optimizer (the release); False carries Run's moments over
+    :param run_reward: the Run reward: ``"run"`` (PDMS) or the user's own, as ``walk_reward``
+    :param run_timesteps: Run's length in env steps instead of ``run_epochs`` (for an env without query seeds)
+    :param walk_timesteps: Walk's length in env steps instead of ``walk_epochs``
+    :param run_reward_weights: with several Run rewards, their weights (a list or a mapping by name)
+    :param walk_reward_weights: with several Walk rewards, their weights
     """
     return [
-        _run_stage(run_epochs, run_learning_rate, run_beta, lr_schedule),
+        _run_stage(
+            run_epochs,
+            run_learning_rate,
+            run_beta,
+            lr_schedule,
+            reward=run_reward,
+            timesteps=run_timesteps,
+            reward_weights=run_reward_weights,
+        ),
         _walk_stage(
             "walk",
             walk_reward,
@@ -133,6 +178,8 @@ def run_then_walk(
             eta,
             reanchor=reanchor,
             reset_optimizer=reset_optimizer,
+            timesteps=walk_timesteps,
+            reward_weights=walk_reward_weights,
         ),
     ]
 
@@ -142,6 +189,8 @@ def only_run(
     learning_rate: float | None = None,
     beta: float | None = None,
     lr_schedule: str = "constant",
+    run_reward: Any = "run",
+    timesteps: int | None = None,
 ) -> list[Stage]:
     """Run only: PDMS-reward GRPO from the SFT checkpoint (the Run-only ablation / common RL baseline).
 
@@ -149,18 +198,21 @@ def only_run(
     :param learning_rate: learning rate (None: the model's)
     :param beta: KL weight (None: the model's)
     :param lr_schedule: ``"constant"`` or ``"cosine"``
+    :param run_reward: ``"run"`` (PDMS) or the user's own reward (see :func:`run_then_walk`)
+    :param timesteps: length in env steps instead of ``epochs``
     """
-    return [_run_stage(epochs, learning_rate, beta, lr_schedule)]
+    return [_run_stage(epochs, learning_rate, beta, lr_schedule, reward=run_reward, timesteps=timesteps)]
 
 
 def only_walk(
     epochs: float = 2,
     delta: float = 10.0,
     eta: float = 0.2,
-    walk_reward: str = "walk",
+    walk_reward: Any = "walk",
     learning_rate: float | None = None,
     beta: float | None = None,
     lr_schedule: str = "constant",
+    timesteps: int | None = None,
 ) -> list[Stage]:
     """Walk only: the gated endpoint-and-safety reward straight from SFT (the Walk-only ablation).
 
@@ -171,8 +223,9 @@ def only_walk(
     :param learning_rate: learning rate (None: the model's)
     :param beta: KL weight (None: the model's)
     :param lr_schedule: ``"constant"`` or ``"cosine"``
+    :param timesteps: length in env steps instead of ``epochs``
     """
-    return [_walk_stage("walk", walk_reward, epochs, learning_rate, beta, lr_schedule, delta, eta)]
+    return [_walk_stage("walk", walk_reward, epochs, learning_rate, beta, lr_schedule, delta, eta, timesteps=timesteps)]
 
 
 def walk_then_run(
@@ -254,6 +307,7 @@ def walk_and_run(
     beta: float | None = None,
     lr_schedule: str = "constant",
     walk_reward: str = "walk",
+    timesteps: int | None = None,
 ) -> list[Stage]:
     """One stage with the mixed reward ``run_weight * PDMS + walk_weight * R_walk / R_walk_max`` (ReCogDrive's).
 
@@ -270,15 +324,18 @@ def walk_and_run(
     :param lr_schedule: ``"constant"`` or ``"cosine"``
     :param walk_reward: the Walk part's safety terms and gate: ``"walk"`` or an ablation preset of
         :data:`sb3_rtw.rewards.WALK_PRESETS`
+    :param timesteps: length in env steps instead of ``epochs``
     """
     if walk_reward != "walk" and walk_reward not in WALK_PRESETS:
         raise ValueError(f"walk_reward must be 'walk' or one of {sorted(WALK_PRESETS)}, got {walk_reward!r}")
     terms = dict(WALK_PRESETS.get(walk_reward, {}))
+    epochs, timesteps = _length(epochs, timesteps)
     return [
         Stage(
             "walk_and_run",
             "mixed",
             epochs=epochs,
+            timesteps=timesteps,
             learning_rate=learning_rate,
             lr_schedule=lr_schedule,
             beta=beta,

@@ -31,7 +31,7 @@ from __future__ import annotations
 import functools
 import inspect
 import math
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -56,6 +56,11 @@ WALK_PRESETS: dict[str, dict[str, tuple[str, ...]]] = {
 }
 
 RewardFn = Callable[[Mapping[str, Any]], Any]
+
+#: the ``info`` key under which the stage wrappers report the components of a several-reward stage
+#: (name -> this step's value); GRPO sums them per episode, logs ``rollout/reward/<name>_mean`` and uses them for
+#: ``multi_objective_aggregation="normalize_then_sum"``
+REWARD_COMPONENTS_KEY = "reward_components"
 
 
 def _as_output(value: np.ndarray) -> float | np.ndarray:
@@ -352,15 +357,126 @@ class _Named:
         return f"<reward {self.name!r}: {self.fn!r}>"
 
 
-def make_reward(reward: str | RewardFn, **kwargs: Any) -> RewardFn:
-    """Resolve a reward given by name or as a callable (keyword arguments only apply to names)."""
+class KeyReward:
+    """The reward that is one key of the metrics mapping, ``metrics[key]`` (e.g. an env's own ``"speed"``).
+
+    :param key: the metrics key (``make_reward("key:speed")`` builds ``KeyReward("speed")``)
+    """
+
+    vectorized = True
+
+    def __init__(self, key: str) -> None:
+        if not isinstance(key, str) or not key:
+            raise ValueError(f"key must be a non-empty metrics key, got {key!r}")
+        self.key = key
+        self.name = key
+
+    def __call__(self, metrics: Mapping[str, Any]) -> float | np.ndarray:
+        if self.key not in metrics:
+            raise KeyError(f"reward 'key:{self.key}': the metrics mapping has no key {self.key!r}; it has {sorted(metrics)}")
+        return _as_output(np.asarray(metrics[self.key], dtype=np.float64))
+
+    def __repr__(self) -> str:
+        return f"KeyReward({self.key!r})"
+
+
+class MultiReward:
+    """Several named rewards of one stage: called, the weighted sum ``sum_k w_k * R_k``; :meth:`components` gives
+    each ``R_k`` (the stage wrappers report them in ``info["reward_components"]``, GRPO logs and, with
+    ``multi_objective_aggregation="normalize_then_sum"``, normalises them one by one).
+
+    :param rewards: reward name -> reward (anything :func:`make_reward` takes), or a sequence of rewards, each named
+        after its registered name, its key (``"key:speed"`` -> ``"speed"``) or its function's ``__name__``
+    :param weights: one weight per reward (a sequence in order, or a mapping by name); None weighs each 1.0
+    """
+
+    def __init__(
+        self, rewards: Mapping[str, Any] | Sequence[Any], weights: Mapping[str, float] | Sequence[float] | None = None
+    ) -> None:
+        if isinstance(rewards, Mapping):
+            items = list(rewards.items())
+        elif isinstance(rewards, Sequence) and not isinstance(rewards, str):
+            items = [(_reward_name(reward), reward) for reward in rewards]
+        else:
+            raise ValueError(f"rewards must be a mapping of names to rewards or a sequence of rewards, got {rewards!r}")
+        if not items:
+            raise ValueError("rewards must hold at least one reward")
+        names = [name for name, _ in items]
+        duplicates = sorted({name for name in names if names.count(name) > 1})
+        if duplicates:
+            raise ValueError(f"reward names must be unique, got {duplicates} twice; give a mapping of names to rewards")
+        self.rewards: dict[str, RewardFn] = {str(name): make_reward(reward) for name, reward in items}
+        if weights is None:
+            self.weights = dict.fromkeys(self.rewards, 1.0)
+        elif isinstance(weights, Mapping):
+            unknown = sorted(set(weights) - set(self.rewards))
+            if unknown:
+                raise ValueError(f"reward_weights name rewards {unknown} that are not among {list(self.rewards)}")
+            self.weights = {name: float(weights.get(name, 1.0)) for name in self.rewards}
+        else:
+            weights = list(weights)
+            if len(weights) != len(self.rewards):
+                raise ValueError(f"reward_weights must hold one weight per reward ({len(self.rewards)}), got {weights!r}")
+            self.weights = {name: float(w) for name, w in zip(self.rewards, weights, strict=True)}
+        if not all(math.isfinite(w) for w in self.weights.values()):
+            raise ValueError(f"reward_weights must be finite numbers, got {self.weights}")
+        self.vectorized = all(bool(getattr(fn, "vectorized", False)) for fn in self.rewards.values())
+
+    @property
+    def gate_terms(self) -> tuple[str, ...] | None:
+        """The gate of the first gated component (for ``schedule/safe_support``), or None."""
+        for fn in self.rewards.values():
+            gate = reward_gate_terms(fn)
+            if gate is not None:
+                return gate
+        return None
+
+    def components(self, metrics: Mapping[str, Any]) -> dict[str, Any]:
+        """Each reward's value for ``metrics`` (unweighted)."""
+        return {name: fn(metrics) for name, fn in self.rewards.items()}
+
+    def combine(self, components: Mapping[str, Any]) -> float | np.ndarray:
+        """The weighted sum of component values."""
+        total = sum(self.weights[name] * np.asarray(value, dtype=np.float64) for name, value in components.items())
+        return _as_output(np.asarray(total, dtype=np.float64))
+
+    def __call__(self, metrics: Mapping[str, Any]) -> float | np.ndarray:
+        return self.combine(self.components(metrics))
+
+    def __repr__(self) -> str:
+        return f"MultiReward({list(self.rewards)}, weights={self.weights})"
+
+
+def _reward_name(reward: Any) -> str:
+    if isinstance(reward, str):
+        return reward[len("key:") :] if reward.startswith("key:") else reward
+    name = getattr(reward, "name", None) or getattr(reward, "__name__", None)
+    if not isinstance(name, str) or name == "<lambda>":
+        raise ValueError(f"cannot name the reward {reward!r}; give the rewards as a mapping of names to rewards")
+    return name
+
+
+def make_reward(reward: Any, **kwargs: Any) -> RewardFn:
+    """Resolve a reward: a registered name, ``"key:<metrics key>"`` (:class:`KeyReward`), a callable of a metrics
+    mapping, or a list / mapping of several (:class:`MultiReward`). Keyword arguments only apply to names."""
+    if isinstance(reward, str) and reward.startswith("key:"):
+        if kwargs:
+            raise ValueError(f"keyword arguments {sorted(kwargs)} do not apply to the key reward {reward!r}")
+        return KeyReward(reward[len("key:") :])
+    if isinstance(reward, (Mapping, list, tuple)):
+        if kwargs:
+            raise ValueError(f"keyword arguments {sorted(kwargs)} do not apply to several rewards; bind them per reward")
+        return MultiReward(reward)
     if isinstance(reward, str):
         return get_reward(reward, **kwargs)
     if callable(reward):
         if kwargs:
             raise ValueError(f"keyword arguments {sorted(kwargs)} only apply to a reward given by name, got {reward!r}")
         return reward
-    raise ValueError(f"reward must be a registered name ({', '.join(reward_names())}) or a callable, got {reward!r}")
+    raise ValueError(
+        f"reward must be a registered name ({', '.join(reward_names())}), 'key:<metrics key>', a callable or a list / "
+        f"mapping of several, got {reward!r}"
+    )
 
 
 def reward_gate_terms(fn: Any) -> tuple[str, ...] | None:
@@ -394,7 +510,10 @@ __all__ = [
     "DEFAULT_GATE_TERMS",
     "DEFAULT_SAFETY_TERMS",
     "METRIC_KEYS",
+    "REWARD_COMPONENTS_KEY",
     "WALK_PRESETS",
+    "KeyReward",
+    "MultiReward",
     "TotalReward",
     "endpoint_reward",
     "get_reward",

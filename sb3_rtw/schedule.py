@@ -62,6 +62,7 @@ from sb3_rtw.rewards import DEFAULT_GATE_TERMS
 from sb3_rtw.stages import (
     EPOCH_TOLERANCE,
     STAGE_LR_SCHEDULES,
+    STAGE_MODEL_OPTIONS,
     Plateau,
     Stage,
     StageLRSchedule,
@@ -142,6 +143,8 @@ class StageScheduleCallback(BaseCallback):
         self._support_check_pending = False
         self._lr_schedule: StageLRSchedule | None = None
         self._base_lr_schedule: Any = None
+        #: the index of the stage whose switch was already logged at the end of the previous stage's last rollout
+        self._transition_logged: int | None = None
 
     # ------------------------------------------------------------------------------------------- public state
 
@@ -175,11 +178,18 @@ class StageScheduleCallback(BaseCallback):
                 f"StageScheduleCallback drives a sb3_rtw.GRPO model (it re-anchors GRPO's KL reference policy, sets "
                 f"its beta and reads its per-group rollout metrics), got a {type(model).__name__}"
             )
-        needs_epochs = isinstance(self.switch, Plateau) or any(stage.epochs is not None for stage in self.stages)
-        if needs_epochs and (self._epoch_progress() is None or env_query_seeds(model.env) is None):
+        no_epochs = self._epoch_progress() is None or env_query_seeds(model.env) is None
+        in_epochs = [stage.name for stage in self.stages if stage.epochs is not None]
+        if no_epochs and in_epochs:
             raise ValueError(
-                "a stage is measured in epochs (passes over the env's query_seeds) but the model reports no "
-                "epoch_progress / current_epoch (does the env expose query_seeds?); give the stages timesteps= instead"
+                f"the stages {in_epochs} are measured in epochs (passes over the env's query_seeds) but the env exposes "
+                "no query_seeds; give those stages timesteps= (and epochs=None) instead"
+            )
+        if no_epochs and isinstance(self.switch, Plateau):
+            raise ValueError(
+                "switch=Plateau(...) counts its patience, min_epochs and max_epochs in epochs (passes over the env's "
+                "query_seeds), and this env exposes no query_seeds; use switch='fixed' with stages of timesteps=, or "
+                "give the env a finite list of query_seeds"
             )
         self._setup_env()
         saved = getattr(model, "schedule_state", None)
@@ -455,19 +465,18 @@ class StageScheduleCallback(BaseCallback):
         optimizer_reset = not resumed and stage.resets_optimizer and hasattr(model, "reset_optimizer")
         if optimizer_reset:
             model.reset_optimizer(stage.optimizer_class, stage.optimizer_kwargs)
+        self._apply_model_options(stage)
         self._rollout_bucket = self._epoch_index()
         if resumed:
             text = f"resumed in stage {stage.name!r} ({index}) at timestep {model.num_timesteps}"
         elif previous is None:
             text = f"stage {stage.name!r} (0) starts at timestep {model.num_timesteps}"
         else:
-            text = (
-                f"stage {previous!r} -> {stage.name!r} ({index}) at timestep {model.num_timesteps}"
-                f"{'; KL reference re-anchored to the current policy' if reanchored else ''}"
-                f"{'; fresh optimizer' if optimizer_reset else ''}"
-            )
-        self.logger.record("schedule/transition", text, exclude=("stdout", "log", "json", "csv"))
-        self.logger.record("schedule/stage", index)
+            text = self._transition_text(index, reanchored, optimizer_reset)
+        if self._transition_logged != index or resumed:  # a switch is logged with the previous stage's last rollout
+            self.logger.record("schedule/transition", text, exclude=("stdout", "log", "json", "csv"))
+            self.logger.record("schedule/stage", index)
+        self._transition_logged = None
         if self.verbose >= 1:
             print(f"[StageSchedule] {text}")
         if stage.is_walk and not resumed:
@@ -475,6 +484,37 @@ class StageScheduleCallback(BaseCallback):
                 self._check_safe_support()
             else:
                 self._support_check_pending = True
+
+    def _transition_text(self, index: int, reanchored: bool, optimizer_reset: bool) -> str:
+        return (
+            f"stage {self.stages[index - 1].name!r} -> {self.stages[index].name!r} ({index}) at timestep "
+            f"{self.model.num_timesteps}"
+            f"{'; KL reference re-anchored to the current policy' if reanchored else ''}"
+            f"{'; fresh optimizer' if optimizer_reset else ''}"
+        )
+
+    def _apply_model_options(self, stage: Stage) -> None:
+        """Set the GRPO options the stage sets (dynamic sampling, GSPO, several rewards, reference sync); put the
+        model's own back for those it leaves None."""
+        model = self.model
+        base = self.state.setdefault(
+            "base_options", {name: getattr(model, name) for name in STAGE_MODEL_OPTIONS if hasattr(model, name)}
+        )
+        options = stage.model_options()
+        for name in STAGE_MODEL_OPTIONS:
+            if hasattr(model, name) and (name in options or name in base):
+                setattr(model, name, options[name] if name in options else base[name])
+
+    def _log_coming_transition(self) -> None:
+        """At the end of a stage's last rollout: log the switch the next rollout start makes, so that TensorBoard
+        shows ``schedule/transition`` at the switch's timestep (the dump after this rollout), not one rollout later."""
+        if self.state["done"] or self.stage_index + 1 >= len(self.stages) or not self._stage_complete():
+            return
+        index = self.stage_index + 1
+        stage = self.stages[index]
+        text = self._transition_text(index, stage.reanchor, stage.resets_optimizer and hasattr(self.model, "reset_optimizer"))
+        self.logger.record("schedule/transition", text, exclude=("stdout", "log", "json", "csv"))
+        self._transition_logged = index
 
     def _end_stage(self) -> None:
         stage = self.current_stage
@@ -565,6 +605,7 @@ class StageScheduleCallback(BaseCallback):
         self._account()
         self.logger.record("schedule/stage", self.stage_index)
         self.logger.record("schedule/stage_progress", self._stage_progress())
+        self._log_coming_transition()
 
     def _on_training_end(self) -> None:
         self._process_group_metrics()

@@ -18,13 +18,27 @@ from typing import Any
 
 import numpy as np
 
+from sb3_rtw.grpo_params import IMPORTANCE_SAMPLING_LEVELS, check_dynamic_sampling, check_multi_objective, check_ref_sync
 from sb3_rtw.policies.base import resolve_optimizer_class
-from sb3_rtw.rewards import RewardFn, make_reward, reward_gate_terms
+from sb3_rtw.rewards import MultiReward, RewardFn, make_reward, reward_gate_terms
 
 STAGE_LR_SCHEDULES = ("constant", "cosine")
 #: a stage measured in epochs is complete once its elapsed epochs reach ``epochs - EPOCH_TOLERANCE``
 #: (the stage schedule's test and :func:`stage_updates` share it, so that budgets and stage ends agree)
 EPOCH_TOLERANCE = 1e-9
+#: the GRPO settings a :class:`Stage` may set for its duration (None in the stage: the model's own); the schedule
+#: puts the model's own values back in a stage that leaves them None
+STAGE_MODEL_OPTIONS = (
+    "dynamic_sampling",
+    "dynamic_sampling_std",
+    "max_resample_rollouts",
+    "importance_sampling_level",
+    "reward_weights",
+    "multi_objective_aggregation",
+    "sync_ref_model",
+    "ref_model_sync_steps",
+    "ref_model_mixup_alpha",
+)
 
 
 def _check_positive(name: str, value: Any, integer: bool = False) -> None:
@@ -43,8 +57,10 @@ class Stage:
 
     :param name: the stage's name (also the name of its checkpoint ``<name>_end.zip``)
     :param reward: the stage reward: a registered name (``"run"``, ``"walk"``, ``"mixed"``, a preset such as
-        ``"walk_released"``, or one added with :func:`sb3_rtw.rewards.register_reward`) or a callable of a
-        metrics mapping (docs/scoring.md section 8) returning a float
+        ``"walk_released"``, or one added with :func:`sb3_rtw.rewards.register_reward`), ``"key:<name>"`` (the
+        value of a key of the env's ``info["metrics"]``), a callable of a metrics mapping (docs/scoring.md
+        section 8) returning a float, or several of these as a list or a name -> reward mapping (the reward is
+        then their weighted sum, each reported in ``info["reward_components"]``)
     :param epochs: length in passes over the env's query seeds (may be fractional)
     :param timesteps: length in env steps; with both, the stage ends at whichever comes first
     :param learning_rate: the stage's learning rate (None: the model's own schedule)
@@ -60,6 +76,18 @@ class Stage:
         :func:`sb3_rtw.policies.resolve_optimizer_class`); None keeps the policy's
     :param optimizer_kwargs: its keyword arguments without the learning rate (e.g. ``{"weight_decay": 0.01}``);
         None keeps the policy's
+    :param reward_weights: with several rewards, their weights (a list in order or a mapping by name; None: 1.0
+        each); also GRPO's ``reward_weights`` during the stage
+    :param multi_objective_aggregation: GRPO's ``multi_objective_aggregation`` during the stage (None: the model's)
+    :param dynamic_sampling: GRPO's ``dynamic_sampling`` during the stage: ``"filter"``, ``"resample"``, ``"off"``
+        (none in this stage) or None (the model's)
+    :param dynamic_sampling_std: GRPO's ``dynamic_sampling_std`` during the stage (None: the model's)
+    :param max_resample_rollouts: GRPO's ``max_resample_rollouts`` during the stage (None: the model's)
+    :param importance_sampling_level: ``"token"`` or ``"sequence"`` (GSPO) during the stage (None: the model's)
+    :param sync_ref_model: GRPO's ``sync_ref_model`` during the stage: move the KL reference towards the policy
+        every ``ref_model_sync_steps`` optimizer steps (``reanchor`` moves it once, at the stage start)
+    :param ref_model_sync_steps: GRPO's ``ref_model_sync_steps`` during the stage (None: the model's)
+    :param ref_model_mixup_alpha: GRPO's ``ref_model_mixup_alpha`` during the stage (None: the model's)
     """
 
     name: str
@@ -74,6 +102,15 @@ class Stage:
     reset_optimizer: bool = False
     optimizer_class: Any = None
     optimizer_kwargs: dict[str, Any] | None = None
+    reward_weights: Any = None
+    multi_objective_aggregation: str | None = None
+    dynamic_sampling: str | None = None
+    dynamic_sampling_std: float | None = None
+    max_resample_rollouts: int | None = None
+    importance_sampling_level: str | None = None
+    sync_ref_model: bool | None = None
+    ref_model_sync_steps: int | None = None
+    ref_model_mixup_alpha: float | None = None
     reward_fn: RewardFn = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -103,7 +140,43 @@ class Stage:
                 raise ValueError(f"Stage {self.name!r} {error}") from None
         if self.optimizer_kwargs is not None and not isinstance(self.optimizer_kwargs, dict):
             raise ValueError(f"Stage {self.name!r} optimizer_kwargs must be a dict or None, got {self.optimizer_kwargs!r}")
-        self.reward_fn = make_reward(self.reward, **(self.reward_kwargs or {}))
+        owner = f"Stage {self.name!r} "
+        check_dynamic_sampling(
+            None if self.dynamic_sampling == "off" else self.dynamic_sampling,
+            self.dynamic_sampling_std,
+            self.max_resample_rollouts,
+            owner,
+        )
+        if self.importance_sampling_level is not None and self.importance_sampling_level not in IMPORTANCE_SAMPLING_LEVELS:
+            raise ValueError(
+                f"{owner}importance_sampling_level must be one of {IMPORTANCE_SAMPLING_LEVELS} or None, "
+                f"got {self.importance_sampling_level!r}"
+            )
+        check_multi_objective(None, self.multi_objective_aggregation, owner)
+        check_ref_sync(self.sync_ref_model, self.ref_model_sync_steps, self.ref_model_mixup_alpha, owner)
+        several = isinstance(self.reward, (list, tuple, dict))
+        if several:
+            if self.reward_kwargs:
+                raise ValueError(f"{owner}reward_kwargs apply to a reward given by name; bind them per reward of the list")
+            try:
+                self.reward_fn = MultiReward(self.reward, self.reward_weights)
+            except ValueError as error:
+                raise ValueError(f"{owner}{error}") from None
+        else:
+            if self.reward_weights is not None:
+                raise ValueError(
+                    f"{owner}reward_weights need several rewards (a list or a mapping), got reward={self.reward!r}"
+                )
+            self.reward_fn = make_reward(self.reward, **(self.reward_kwargs or {}))
+
+    def model_options(self) -> dict[str, Any]:
+        """The GRPO settings this stage sets (:data:`STAGE_MODEL_OPTIONS` it does not leave None)."""
+        options = {name: getattr(self, name) for name in STAGE_MODEL_OPTIONS if getattr(self, name) is not None}
+        if options.get("dynamic_sampling") == "off":
+            options["dynamic_sampling"] = None
+        if isinstance(self.reward_fn, MultiReward):
+            options["reward_weights"] = dict(self.reward_fn.weights)
+        return options
 
     @property
     def resets_optimizer(self) -> bool:
@@ -256,6 +329,7 @@ def schedule_timesteps(
 __all__ = [
     "EPOCH_TOLERANCE",
     "STAGE_LR_SCHEDULES",
+    "STAGE_MODEL_OPTIONS",
     "Plateau",
     "Stage",
     "StageLRSchedule",

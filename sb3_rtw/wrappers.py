@@ -4,7 +4,9 @@ Both wrappers hold named stage rewards (``{"run": "run", "walk": "walk"}``, or c
 and expose ``set_stage(name)``. At every step the env's own reward is replaced by the current stage's reward,
 computed from ``info["metrics"]`` (the metrics contract, docs/scoring.md section 8). The metrics themselves are
 passed through untouched; the wrappers add ``info["stage"]`` (the stage name) and ``info["env_reward"]``
-(the reward the env returned).
+(the reward the env returned). A stage with several rewards (:class:`~sb3_rtw.rewards.MultiReward`, e.g.
+``Stage(reward={"speed": "key:speed", "safe": safe_fn}, reward_weights=...)``) gets their weighted sum, and each
+reward's value is reported in ``info["reward_components"]`` (GRPO logs ``rollout/reward/<name>_mean``).
 
 - :class:`StageRewardWrapper` wraps one gymnasium env (use it inside each sub-env of a ``DummyVecEnv`` or
   ``SubprocVecEnv``: ``venv.env_method("set_stage", name)`` switches all of them).
@@ -32,7 +34,7 @@ import numpy as np
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvStepReturn
 
-from sb3_rtw.rewards import RewardFn, make_reward
+from sb3_rtw.rewards import REWARD_COMPONENTS_KEY, MultiReward, RewardFn, make_reward
 
 MISSING_METRICS_OPTIONS = ("zero", "env", "raise")
 
@@ -99,6 +101,19 @@ class _StageRewards:
             raise ValueError(f"the reward of stage {self.stage!r} must return one number per metrics mapping, got {value!r}")
         return float(value.reshape(()))
 
+    def components_one(self, metrics: Mapping[str, Any]) -> dict[str, float] | None:
+        """The components of a several-reward stage for one metrics mapping (None for a single reward)."""
+        fn = self.reward_fn
+        if not isinstance(fn, MultiReward):
+            return None
+        out = {}
+        for name, value in fn.components(metrics).items():
+            value = np.asarray(value, dtype=np.float64)
+            if value.size != 1:
+                raise ValueError(f"reward {name!r} of stage {self.stage!r} must return one number per metrics mapping")
+            out[name] = float(value.reshape(()))
+        return out
+
 
 class _StageMethods:
     """The stage API both wrappers expose (``stage``, ``stage_names``, ``set_stage``, ``add_reward``)."""
@@ -161,7 +176,12 @@ class StageRewardWrapper(_StageMethods, gym.Wrapper):
     def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
         obs, env_reward, terminated, truncated, info = self.env.step(action)
         metrics = info.get(self._stages.metrics_key)
-        reward = self._stages.missing(env_reward) if metrics is None else self._stages.score_one(metrics)
+        components = None if metrics is None else self._stages.components_one(metrics)
+        if components is not None:
+            reward = float(self._stages.reward_fn.combine(components))  # type: ignore[attr-defined]
+            info[REWARD_COMPONENTS_KEY] = components
+        else:
+            reward = self._stages.missing(env_reward) if metrics is None else self._stages.score_one(metrics)
         info["env_reward"] = float(env_reward)
         info["stage"] = self._stages.stage
         self._episode_return += reward
@@ -241,6 +261,13 @@ class VecStageRewardWrapper(_StageMethods, VecEnvWrapper):
     def _score(self, infos: list[dict[str, Any]], scored: list[int]) -> np.ndarray:
         key = self._stages.metrics_key
         fn = self._stages.reward_fn
+        if isinstance(fn, MultiReward):  # several rewards: report each in info, the reward is their weighted sum
+            values = np.empty(len(scored), dtype=np.float64)
+            for j, i in enumerate(scored):
+                components = self._stages.components_one(infos[i][key])
+                infos[i][REWARD_COMPONENTS_KEY] = components
+                values[j] = float(fn.combine(components))  # type: ignore[arg-type]
+            return values
         if getattr(fn, "vectorized", False) and len(scored) > 1:
             stacked = _StackedMetrics([infos[i][key] for i in scored])
             values = np.asarray(fn(stacked), dtype=np.float64)

@@ -198,11 +198,10 @@ def test_trl_and_ppo_names_say_what_grpo_calls_them(name, value, hint):
         _model(**{name: value})
 
 
-def test_trl_scale_rewards_booleans_and_dapo_hint():
+def test_trl_scale_rewards_booleans_and_dapo_loss():
     assert _model(scale_rewards=True).scale_rewards == "group"
     assert _model(scale_rewards=False).scale_rewards == "none"
-    with pytest.raises(ValueError, match="bnpo"):
-        _model(loss_type="dapo")
+    assert _model(loss_type="dapo").loss_type == "dapo"  # TRL's default loss, accepted since issue 21
 
 
 # ------------------------------------------------------------------------- item 8: evaluate a bare policy

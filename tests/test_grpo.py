@@ -389,7 +389,7 @@ def test_exact_kl_estimator_trains() -> None:
         (dict(clip_range=-0.1), "clip_range"),
         (dict(clip_range_high=0.0), "clip_range_high"),
         (dict(beta=-0.01), "beta"),
-        (dict(loss_type="ppo"), r"loss_type must be one of \('grpo', 'bnpo', 'dr_grpo'\)"),
+        (dict(loss_type="ppo"), r"loss_type must be one of \('grpo', 'bnpo', 'dr_grpo', 'dapo'\)"),
         (dict(scale_rewards="std"), r"scale_rewards must be one of \('group', 'batch', 'none'\)"),
         (dict(n_epochs=0), "n_epochs"),
         (dict(minibatch_size=0), "minibatch_size"),
