@@ -90,7 +90,8 @@ class GRPO(BaseAlgorithm):
         queries until the rollout holds ``batch_size`` informative groups, then drop the rest)
     :param dynamic_sampling_std: the largest within-group standard deviation of the return that counts as no spread
         (0: only all-equal groups; raise it for continuous rewards)
-    :param max_resample_rollouts: with "resample", the most extra query batches collected per update
+    :param max_resample_rollouts: with "resample", the most extra query batches collected per update (each of the
+        missing groups divided by the informative share seen so far, at most ``batch_size`` queries)
     :param importance_sampling_level: "token" (one ratio per token, PPO / GRPO) or "sequence" (GSPO: one ratio per
         sample, the geometric mean of its per-token ratios, clipped per sample)
     :param reward_weights: weights of the reward components the env reports in ``info["reward_components"]``
@@ -503,9 +504,9 @@ class GRPO(BaseAlgorithm):
         self._rollout_start["schedule_state"] = copy.deepcopy(self.schedule_state)  # type: ignore[index]
         # dynamic sampling (DAPO): "resample" collects fresh queries until the batch holds n_queries informative
         # groups, at most max_resample_rollouts extra times; "filter" and "resample" then drop the other groups
-        resample_rollouts = 0
+        resample_rollouts, n_next = 0, n_queries
         while True:
-            query_seeds = self._next_query_seeds(env, n_queries)
+            query_seeds = self._next_query_seeds(env, n_next)
             if not self._collect_groups(env, callback, replay, query_seeds, groups):
                 return False
             informative = int(np.sum(self._informative_groups(groups)))
@@ -514,6 +515,9 @@ class GRPO(BaseAlgorithm):
             if resample_rollouts >= self.max_resample_rollouts:
                 break
             resample_rollouts += 1
+            # the next batch: the missing groups at the informative share seen so far, at most n_queries queries
+            share = max(informative, 1) / groups.n_groups
+            n_next = int(min(n_queries, math.ceil((n_queries - informative) / share)))
 
         buffer.finalize()
         group_returns = groups.returns()
@@ -928,6 +932,10 @@ class _RolloutGroups:
         self._components: dict[str, np.ndarray] = {}
         self.n_steps = 0
         self.n_discarded = 0
+
+    @property
+    def n_groups(self) -> int:
+        return self.n_episodes // self.group_size
 
     def add_queries(self, n_queries: int) -> int:
         """Make room for ``n_queries`` more groups; returns the id of their first episode."""

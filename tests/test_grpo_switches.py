@@ -108,6 +108,29 @@ def test_resample_fills_the_batch_with_informative_groups() -> None:
     assert model.num_timesteps > 24  # the resampled episodes cost env steps and are counted
 
 
+class OneFlatEnv(HalfFlatEnv):
+    """Only the seed 100 pays a constant reward."""
+
+    def reset(self, *, seed=None, options=None):
+        obs, info = super().reset(seed=seed, options=options)
+        self.flat = seed == 100
+        obs[1] = 1.0 if self.flat else -1.0
+        return obs, info
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_resample_collects_only_the_missing_groups(seed) -> None:
+    model = _model(
+        make_vec_env(OneFlatEnv, n_envs=4, seed=0), group_size=4, batch_size=8, dynamic_sampling="resample", seed=seed
+    )
+    out = collecting_logger(model)
+    model.learn(32)
+    assert model.rollout_buffer.size == 8 * 4 and (model.rollout_buffer.observations[:, 1] < 0).all()
+    # one group of 8 missing at an informative share of 7/8: ceil(1 / (7/8)) = 2 more queries, not a whole batch
+    expected = {0: 32, 1: 40}[out.values("rollout/resample_rollouts")[-1]]
+    assert model.num_timesteps == expected
+
+
 def test_resample_is_bounded_and_an_all_flat_rollout_updates_nothing() -> None:
     env = make_vec_env(HalfFlatEnv, n_envs=4, seed=0, env_kwargs={"all_flat": True})
     model = _model(env, group_size=4, batch_size=2, dynamic_sampling="resample", max_resample_rollouts=3, beta=0.0)
