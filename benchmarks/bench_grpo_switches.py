@@ -206,6 +206,8 @@ def main() -> None:
     planner = "gaussian" if args.part == "walk" else "token"
     run_path = checkpoints(planner, args)
     evaluate = SubsetEvaluator(*subset_observations("navtest", rtw_drive.suite_seeds("navtest")[: args.eval_scenes]))
+    start = evaluate(GRPO.load(run_path, device="cpu"))
+    print(json.dumps({"start_checkpoint": run_path, **{f"eval_{k}": v for k, v in start.items()}}), flush=True)
     arms = ["none", "filter", "resample"] if args.part == "walk" else ["token", "sequence"]
     trial = walk_trial if args.part == "walk" else gspo_trial
     trials = []
@@ -215,7 +217,7 @@ def main() -> None:
             trials.append(result)
             print(json.dumps(result), flush=True)
             with open(os.path.join(args.out, f"{args.part}.json"), "w") as f:
-                json.dump({"args": vars(args), "trials": trials}, f, indent=1)
+                json.dump({"args": vars(args), "start": start, "trials": trials}, f, indent=1)
     if args.part == "walk":
         keys = ["updates", "effective_samples_per_s", "frac_reward_zero_std", "frac_groups_dropped", "eval_pdms"]
     else:
