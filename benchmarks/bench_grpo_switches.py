@@ -6,9 +6,10 @@ to ``--batch-size`` queries x ``--group-size`` plans and 4 minibatch steps per r
 one after the other (alternating, so that machine load hits every arm alike), each from the same checkpoint.
 
 ``walk``: the Walk stage (gated reward, re-anchored to the Run checkpoint, fresh optimizer) for ``--wall`` seconds
-of wall time per arm: today's Walk (``dynamic_sampling=None``) against ``"filter"`` and ``"resample"``. Reported per
-arm: updates, env steps, effective samples (steps with a non-zero advantage, the ones that give a gradient) per
-second, the share of constant groups, and the navtest-subset PDMS of the deterministic plan at the end.
+of CPU time per arm (:class:`TimeBudget`: the machine is shared, so wall time is not comparable between arms), today's
+Walk (``dynamic_sampling=None``) against ``"filter"`` and ``"resample"``. Reported per arm: updates, env steps,
+effective samples (steps with a non-zero advantage, the ones that give a gradient) per CPU second, the share of
+constant groups, and the navtest-subset PDMS of the deterministic plan at the end.
 
 ``gspo``: the Run stage on the token head for ``--gspo-updates`` updates per arm, ``importance_sampling_level``
 ``"token"`` against ``"sequence"``: final navtest-subset PDMS, clip fraction, approx KL.
@@ -54,18 +55,22 @@ class Rows(KVWriter):
         return [float(r[key]) for r in self.rows if key in r]
 
 
-class WallClock(BaseCallback):
-    """Stops training once ``seconds`` of wall time have passed (the rollout in progress is discarded)."""
+class TimeBudget(BaseCallback):
+    """Stops training once ``seconds`` of this process's CPU time have passed (the rollout in progress is discarded).
+
+    CPU time, not wall time: on a shared machine the wall time an arm gets depends on the other jobs; with one torch
+    thread the process's CPU time is what its wall time would be on a quiet core.
+    """
 
     def __init__(self, seconds: float) -> None:
         super().__init__()
         self.seconds = seconds
 
     def _on_training_start(self) -> None:
-        self.start = time.perf_counter()
+        self.start = time.process_time()
 
     def _on_step(self) -> bool:
-        return time.perf_counter() - self.start < self.seconds
+        return time.process_time() - self.start < self.seconds
 
 
 def grpo_kwargs(args: argparse.Namespace) -> dict:
@@ -124,18 +129,20 @@ def walk_trial(run_path: str, seed: int, arm: str, evaluate: SubsetEvaluator, ar
         reset_optimizer=True,
         dynamic_sampling="off" if mode is None else mode,
     )
-    t0 = time.perf_counter()
-    model.learn(10**9, callback=[StageScheduleCallback([stage], reanchor_first=True), WallClock(args.wall)])
-    wall = time.perf_counter() - t0
+    t0, c0 = time.perf_counter(), time.process_time()
+    model.learn(10**9, callback=[StageScheduleCallback([stage], reanchor_first=True), TimeBudget(args.wall)])
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     effective = rows.values("train/effective_samples")
     return {
         "arm": arm,
         "seed": seed,
         "wall_s": wall,
+        "cpu_s": cpu,
         "updates": len(effective),
+        "updates_with_gradient": int(np.count_nonzero(effective)),
         "timesteps": int(model.num_timesteps),
         "effective_samples": float(np.sum(effective)),
-        "effective_samples_per_s": float(np.sum(effective)) / wall,
+        "effective_samples_per_cpu_s": float(np.sum(effective)) / cpu,
         "frac_reward_zero_std": float(np.mean(rows.values("rollout/frac_reward_zero_std") or [np.nan])),
         "frac_groups_dropped": float(np.mean(rows.values("rollout/frac_groups_dropped") or [0.0])),
         **{f"eval_{k}": v for k, v in evaluate(model).items()},
@@ -196,7 +203,7 @@ def main() -> None:
     parser.add_argument("--batch-size", type=int, default=16)
     parser.add_argument("--learning-rate", type=float, default=1e-5)
     parser.add_argument("--run-updates", type=int, default=16)
-    parser.add_argument("--wall", type=float, default=30.0, help="walk: seconds of wall time per arm")
+    parser.add_argument("--wall", type=float, default=30.0, help="walk: seconds of CPU time per arm (see TimeBudget)")
     parser.add_argument("--gspo-updates", type=int, default=16)
     parser.add_argument("--eval-scenes", type=int, default=128)
     parser.add_argument("--threads", type=int, default=1)
@@ -219,7 +226,7 @@ def main() -> None:
             with open(os.path.join(args.out, f"{args.part}.json"), "w") as f:
                 json.dump({"args": vars(args), "start": start, "trials": trials}, f, indent=1)
     if args.part == "walk":
-        keys = ["updates", "effective_samples_per_s", "frac_reward_zero_std", "frac_groups_dropped", "eval_pdms"]
+        keys = ["updates", "effective_samples_per_cpu_s", "frac_reward_zero_std", "frac_groups_dropped", "eval_pdms", "wall_s"]
     else:
         keys = ["clip_fraction", "clip_ratio_low", "clip_ratio_high", "approx_kl", "eval_pdms", "wall_s"]
     report(trials, arms, keys)
