@@ -33,6 +33,8 @@ _LAZY = {
     "DrivingVecEnv": "rtw_drive.vec_env",
     "render_bev": "rtw_drive.render",
     "load_commonroad": "rtw_drive.scenes.commonroad",
+    "load_metric_caches": "rtw_drive.scenes.navsim",
+    "navsim_pdm_score": "rtw_drive.scenes.navsim",
 }
 
 __all__ = [

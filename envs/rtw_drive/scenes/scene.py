@@ -291,6 +291,11 @@ class EgoState:
     :param yaw_rate: rad/s
     :param past_poses: (16, 3) rear-axle poses at t = -1.5, -1.4, ..., 0 s in the scene frame
         (the last row equals ``pose``)
+    :param past_speeds: optional (16,) recorded speeds at the past poses (the last one ``speed``); None (the
+        default): the scorers derive them from the poses (docs/scoring.md section 3, HC). NAVSIM reads them from
+        its logs; scenes imported from NAVSIM metric caches carry them
+    :param past_accelerations: optional (16,) recorded longitudinal accelerations at the past poses (the last one
+        ``acceleration``); None: derived from the speeds
     """
 
     pose: np.ndarray
@@ -298,15 +303,21 @@ class EgoState:
     acceleration: float
     yaw_rate: float
     past_poses: np.ndarray
+    past_speeds: np.ndarray | None = None
+    past_accelerations: np.ndarray | None = None
 
     def to_dict(self) -> dict[str, Any]:
-        return {
+        out = {
             "pose": np.asarray(self.pose).tolist(),
             "speed": float(self.speed),
             "acceleration": float(self.acceleration),
             "yaw_rate": float(self.yaw_rate),
             "past_poses": np.asarray(self.past_poses).tolist(),
         }
+        for name in ("past_speeds", "past_accelerations"):
+            if getattr(self, name) is not None:
+                out[name] = np.asarray(getattr(self, name)).tolist()
+        return out
 
     @classmethod
     def from_dict(cls, d: dict, path: str = "ego") -> EgoState:
@@ -316,6 +327,11 @@ class EgoState:
             acceleration=float(_arr(_get(d, "acceleration", path), f"{path}.acceleration", ())),
             yaw_rate=float(_arr(_get(d, "yaw_rate", path), f"{path}.yaw_rate", ())),
             past_poses=_arr(_get(d, "past_poses", path), f"{path}.past_poses", (N_PAST, 3)),
+            **{
+                name: _arr(d[name], f"{path}.{name}", (N_PAST,))
+                for name in ("past_speeds", "past_accelerations")
+                if d.get(name) is not None
+            },
         )
 
 
@@ -336,6 +352,11 @@ class Scene:
     :param crosswalks: (N, 2) polygons
     :param scene_type: generator label (e.g. "straight_lead_braking"), free text for imported scenes
     :param metadata: free JSON-serialisable extras (suite, seed, source file, driver style, ...)
+    :param ep_reference: optional (41, 3) world-frame rear-axle poses at t = 0, 0.1, ..., 4 s: EP's reference
+        trajectory, given instead of the one PDM-Closed computes (docs/scoring.md section 4). Scenes imported
+        from NAVSIM metric caches carry the PDM-Closed trajectory the cache stores (docs/navsim.md); both
+        scorers then track and score it like a plan and do not run PDM-Closed. None (the default): PDM-Closed
+        runs on the scene
     """
 
     scene_id: str
@@ -351,6 +372,7 @@ class Scene:
     crosswalks: list[np.ndarray] = field(default_factory=list)
     scene_type: str = "generic"
     metadata: dict[str, Any] = field(default_factory=dict)
+    ep_reference: np.ndarray | None = None
 
     # ------------------------------------------------------------------ frames
     @property
@@ -403,6 +425,7 @@ class Scene:
             "crosswalks": [np.asarray(c).tolist() for c in self.crosswalks],
             "scene_type": self.scene_type,
             "metadata": self.metadata,
+            **({} if self.ep_reference is None else {"ep_reference": np.asarray(self.ep_reference).tolist()}),
         }
 
     def to_json(self) -> str:
@@ -422,6 +445,7 @@ class Scene:
         lights = [TrafficLight.from_dict(x, f"{p}.traffic_lights[{i}]") for i, x in enumerate(d.get("traffic_lights", []))]
         crosswalks = [_arr(c, f"{p}.crosswalks[{i}]", (None, 2)) for i, c in enumerate(d.get("crosswalks", []))]
         metadata = d.get("metadata", {})
+        ref = d.get("ep_reference")
         if not isinstance(metadata, dict):
             raise SceneValidationError(f"{p}.metadata: expected a mapping, got {type(metadata).__name__}")
         scene = cls(
@@ -438,6 +462,7 @@ class Scene:
             crosswalks=crosswalks,
             scene_type=str(d.get("scene_type", "generic")),
             metadata=metadata,
+            ep_reference=None if ref is None else _arr(ref, f"{p}.ep_reference", (N_STATES, 3)),
         )
         scene.validate()
         return scene

@@ -216,7 +216,8 @@ def build_cache(scene: Scene, route_lanes: str = DEFAULT_ROUTE_LANES) -> SceneCa
     red_polys, red_bounds, red_steps = _red_connectors(scene, scene.traffic_lights, route_ids)
     past = np.asarray(scene.ego.past_poses, dtype=np.float64)
     speed, accel = float(scene.ego.speed), float(scene.ego.acceleration)
-    past_lon, past_heading = comfort.history_signals(past, speed, accel)
+    recorded = (scene.ego.past_speeds, scene.ego.past_accelerations)  # None unless the scene carries them
+    past_lon, past_heading = comfort.history_signals(past, speed, accel, *recorded)
     pose = np.asarray(scene.ego.pose, dtype=np.float64)
     start_center = ego_box_centers(pose[None])[0]
     cache = SceneCache(
@@ -243,7 +244,7 @@ def build_cache(scene: Scene, route_lanes: str = DEFAULT_ROUTE_LANES) -> SceneCa
         human_ol_collide=np.zeros(N_PLAN, dtype=bool),
         past_lon=past_lon,
         past_heading=past_heading,
-        past_kinematics=np.stack(comfort.past_kinematics(past, speed, accel), axis=-1),
+        past_kinematics=np.stack(comfort.past_kinematics(past, speed, accel, *recorded), axis=-1),
         scene=scene,
         route_lanes=route_lanes,
         route_ids=route_ids,
@@ -367,7 +368,11 @@ def _reference_scores(
 
 
 def _score_references(cache: SceneCache, init: np.ndarray, navsim_compat: bool) -> tuple[PDMClosedReference, float, float]:
-    """The scene's own PDM-Closed reference and its m_ref * progress_ref (PDMS, EPDMS rules)."""
+    """The scene's own PDM-Closed reference and its m_ref * progress_ref (PDMS, EPDMS rules); a scene that
+    stores its reference (``scene.ep_reference``, e.g. imported from a NAVSIM metric cache) uses that one."""
+    stored = getattr(cache.scene, "ep_reference", None)
+    if stored is not None:
+        return _reference_scores(cache, init, navsim_compat, proposals=np.asarray(stored, dtype=np.float64)[None])
     return _reference_scores(cache, init, navsim_compat)
 
 

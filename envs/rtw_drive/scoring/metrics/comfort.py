@@ -170,27 +170,34 @@ def comfort(lon_accel: np.ndarray, lat_accel: np.ndarray | None, heading: np.nda
     return is_comfortable(comfort_signals(lon_accel, lat_accel, heading)).astype(np.float64)
 
 
-def past_kinematics(past_poses: np.ndarray, speed0: float, accel0: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def past_kinematics(
+    past_poses: np.ndarray, speed0: float, accel0: float, speeds: np.ndarray | None = None, accels: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Speed, acceleration and yaw rate at each of the 16 past poses (t = -1.5 ... 0 s, the last one the ego's own
     speed and acceleration): speed = displacement to the next pose projected on the heading / 0.1 s, acceleration
-    = next speed minus this one / 0.1 s, yaw rate = heading change to the next pose / 0.1 s (0 at t = 0)."""
+    = next speed minus this one / 0.1 s, yaw rate = heading change to the next pose / 0.1 s (0 at t = 0).
+    Recorded ``speeds`` / ``accels`` (16,), where given, are used instead of the first two."""
     past_poses = np.asarray(past_poses, dtype=np.float64)
     d = np.diff(past_poses, axis=0)
     h = past_poses[:-1, 2]
     speed = np.append((d[:, 0] * np.cos(h) + d[:, 1] * np.sin(h)) / DT, speed0)
-    accel = np.append(np.diff(speed) / DT, accel0)
+    if speeds is not None:
+        speed = np.asarray(speeds, dtype=np.float64)
+    accel = np.append(np.diff(speed) / DT, accel0) if accels is None else np.asarray(accels, dtype=np.float64)
     yaw_rate = np.append(np.diff(unwrap(past_poses[:, 2])) / DT, 0.0)
     return speed, accel, yaw_rate
 
 
-def history_signals(past_poses: np.ndarray, speed0: float, accel0: float) -> tuple[np.ndarray, np.ndarray]:
+def history_signals(
+    past_poses: np.ndarray, speed0: float, accel0: float, speeds: np.ndarray | None = None, accels: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """The longitudinal acceleration and heading of HC's 14 past states (t = -1.5 ... -0.2 s).
 
     As NAVSIM: its 2 Hz ego states (rows 0, 5, 10, 15 of the past poses: -1.5, -1.0, -0.5, 0 s) interpolated
     linearly at 0.1 s (heading along the shorter arc); t = -0.1 s is not sampled. Their yaw rate, yaw
-    acceleration and lateral acceleration are 0.
+    acceleration and lateral acceleration are 0. Recorded ``speeds`` / ``accels`` as in :func:`past_kinematics`.
     """
-    _, accel, _ = past_kinematics(past_poses, speed0, accel0)
+    _, accel, _ = past_kinematics(past_poses, speed0, accel0, speeds, accels)
     knots = np.asarray(_KNOTS)
     knot_t = knots * DT - 1.5
     t = np.arange(N_HISTORY) * DT - 1.5

@@ -44,7 +44,10 @@ def _check_plans(plans, name: str) -> np.ndarray:
 
 def _reference_poses(scene: Scene, m: SceneMap, navsim_compat: bool, references: References) -> dict[str, np.ndarray]:
     """EP's reference poses (41, 3) per version (section 4): PDM-Closed's choice among its own proposals, the
-    given poses (K = 1), or PDM-Closed's choice among K > 1 given candidates (its selection alone)."""
+    given poses (K = 1), or PDM-Closed's choice among K > 1 given candidates (its selection alone). Without
+    given ones, a scene that stores its reference (``scene.ep_reference``) uses it for both versions."""
+    if references is None and getattr(scene, "ep_reference", None) is not None:
+        references = np.asarray(scene.ep_reference, dtype=np.float64)[None]
     if isinstance(references, Mapping) and set(references) != set(VERSIONS):
         raise ValueError(f"references: a mapping needs exactly the keys {list(VERSIONS)}, got {sorted(references)}")
     out = {}
@@ -73,7 +76,8 @@ class _SceneContext:
         self.scene, self.navsim_compat = scene, navsim_compat
         self.m = SceneMap(scene, route_lanes)
         self.obs = {v: truth_observation(scene, self.m, v) for v in VERSIONS}
-        self.history = history_states(scene.ego.past_poses, scene.ego.speed, scene.ego.acceleration)
+        ego = scene.ego
+        self.history = history_states(ego.past_poses, ego.speed, ego.acceleration, ego.past_speeds, ego.past_accelerations)
         start = ego_start(scene, navsim_compat)
         self.refs: dict[str, tuple[float, float]] = {}  # per version: the reference's progress and multiplier
         for version, poses in _reference_poses(scene, self.m, navsim_compat, references).items():

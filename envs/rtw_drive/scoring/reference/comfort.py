@@ -118,13 +118,17 @@ def comfort(states: np.ndarray) -> float:
     return float(all(comfort_flags_v1(states)))
 
 
-def history_states(past_poses: np.ndarray, speed: float, acceleration: float) -> np.ndarray:
+def history_states(
+    past_poses: np.ndarray, speed: float, acceleration: float, speeds: np.ndarray | None = None,
+    accelerations: np.ndarray | None = None,
+) -> np.ndarray:  # fmt: skip
     """The 14 past states of HC at t = -1.5 ... -0.2 s, as (14, 8) rows: NAVSIM's 2 Hz history (the past poses
     at -1.5, -1.0, -0.5 and 0 s with their speed and acceleration) interpolated linearly, the heading along the
-    shorter arc; steering, yaw rate and yaw acceleration 0."""
+    shorter arc; steering, yaw rate and yaw acceleration 0. Recorded ``speeds`` / ``accelerations`` (16,), where
+    the scene has them, instead of those derived from the poses."""
     p = np.asarray(past_poses, dtype=np.float64)
-    v = past_speeds(p, speed)
-    a = past_accelerations(p, speed, acceleration)
+    v = past_speeds(p, speed, speeds)
+    a = past_accelerations(p, speed, acceleration, accelerations, speeds)
     keys = list(HISTORY_KEYFRAMES)
     out = np.zeros((N_HISTORY, N_COLUMNS))
     for j in range(N_HISTORY):

@@ -229,9 +229,12 @@ def track_plan(scene: Scene, plan: np.ndarray, navsim_compat: bool = True) -> np
     return track(plan_reference(scene, plan), ego_start(scene, navsim_compat), navsim_compat)
 
 
-def past_speeds(past_poses: np.ndarray, speed: float) -> np.ndarray:
+def past_speeds(past_poses: np.ndarray, speed: float, recorded: np.ndarray | None = None) -> np.ndarray:
     """(16,) speeds at the past poses (t = -1.5 ... 0 s): the displacement to the next 0.1 s pose along the
-    pose's heading / 0.1 s; the last (t = 0) is the ego's own speed (section 3, HC)."""
+    pose's heading / 0.1 s; the last (t = 0) is the ego's own speed (section 3, HC). ``recorded`` speeds, where
+    the scene has them, instead."""
+    if recorded is not None:
+        return np.asarray(recorded, dtype=np.float64).copy()
     p = np.asarray(past_poses, dtype=np.float64)
     out = np.zeros(len(p))
     for i in range(len(p) - 1):
@@ -241,9 +244,15 @@ def past_speeds(past_poses: np.ndarray, speed: float) -> np.ndarray:
     return out
 
 
-def past_accelerations(past_poses: np.ndarray, speed: float, acceleration: float) -> np.ndarray:
-    """(16,) accelerations at the past poses: the next speed minus this one / 0.1 s; the last is the ego's own."""
-    return np.append(np.diff(past_speeds(past_poses, speed)) / DT, acceleration)
+def past_accelerations(
+    past_poses: np.ndarray, speed: float, acceleration: float, recorded: np.ndarray | None = None,
+    recorded_speeds: np.ndarray | None = None,
+) -> np.ndarray:  # fmt: skip
+    """(16,) accelerations at the past poses: the next speed minus this one / 0.1 s; the last is the ego's own.
+    ``recorded`` accelerations, where the scene has them, instead."""
+    if recorded is not None:
+        return np.asarray(recorded, dtype=np.float64).copy()
+    return np.append(np.diff(past_speeds(past_poses, speed, recorded_speeds)) / DT, acceleration)
 
 
 def previous_plan_states(scene: Scene, previous_plan: np.ndarray, navsim_compat: bool = True) -> np.ndarray:
@@ -252,8 +261,9 @@ def previous_plan_states(scene: Scene, previous_plan: np.ndarray, navsim_compat:
     yaw rate 0 under ``navsim_compat``, else the yaw rate of the next 0.1 s of past headings."""
     past = np.asarray(scene.ego.past_poses, dtype=np.float64)
     k = len(past) - 1 - PLAN_STEP
-    speed = past_speeds(past, scene.ego.speed)[k]
-    accel = past_accelerations(past, scene.ego.speed, scene.ego.acceleration)[k]
+    rec_v, rec_a = scene.ego.past_speeds, scene.ego.past_accelerations
+    speed = past_speeds(past, scene.ego.speed, rec_v)[k]
+    accel = past_accelerations(past, scene.ego.speed, scene.ego.acceleration, rec_a, rec_v)[k]
     yaw_rate = wrap(past[k + 1, 2] - past[k, 2]) / DT
     x0, y0, h0 = past[k]
     c, s = np.cos(h0), np.sin(h0)
