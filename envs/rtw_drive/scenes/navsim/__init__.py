@@ -10,17 +10,21 @@ See docs/navsim.md.
 
 from rtw_drive.scenes.navsim.convert import VERSIONS, CacheFormatError, cache_to_scene, detect_version
 from rtw_drive.scenes.navsim.loader import MetricCacheError, load_metric_cache, load_metric_caches, resolve_paths
+from rtw_drive.scenes.navsim.pdm_score import COLUMNS, NavsimScorer, navsim_pdm_score
 from rtw_drive.scenes.navsim.unpickler import CacheUnpickler, UnsafePickleError
 
 __all__ = [
+    "COLUMNS",
     "VERSIONS",
     "CacheFormatError",
     "CacheUnpickler",
     "MetricCacheError",
+    "NavsimScorer",
     "UnsafePickleError",
     "cache_to_scene",
     "detect_version",
     "load_metric_cache",
     "load_metric_caches",
+    "navsim_pdm_score",
     "resolve_paths",
 ]
