@@ -74,6 +74,8 @@ def build_parser() -> argparse.ArgumentParser:
     source.add_argument("--config", help="YAML config (see configs/)")
     source.add_argument("--resume", metavar="DIR", help="continue the interrupted run in DIR (reads DIR/config.yaml)")
     train.add_argument("--out", default=None, help="output folder (overrides the config's out)")
+    train.add_argument("--scenes", default=None, metavar="PATH",
+                       help="train on NAVSIM metric caches (overrides the config's scenes; docs/navsim.md)")  # fmt: skip
     train.add_argument("--seed", type=int, default=None, help="random seed (overrides the config's seed)")
     train.add_argument("--threads", type=int, default=None, help="torch threads (overrides the config's threads)")
     train.add_argument("--device", default=None, help="torch device: auto, cpu, cuda, ... (overrides the config's device)")
@@ -93,6 +95,8 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--suite", default="navtest", help="rtw_drive suite (train, navtest, navhard; default navtest)")
     ev.add_argument("--n-scenes", type=int, default=None, help="first N scenes of the suite (default: all)")
     ev.add_argument("--out", default=None, help="also write the markdown table to this file")
+    ev.add_argument("--scenes", default=None, metavar="PATH", help="NAVSIM metric caches instead of --suite (docs/navsim.md)")
+    ev.add_argument("--csv", default=None, metavar="FILE", help="with --scenes: per-token scores in NAVSIM's CSV layout")
     ev.add_argument("--no-progress-bar", action="store_true", help="hide the progress bar")
     return parser
 
@@ -219,9 +223,9 @@ def _train(args: argparse.Namespace) -> Any:
         config, source = resume_config(args.resume), os.path.join(args.resume, "config.yaml")
     else:
         config, source = load_train_config(args.config, recipe=args.recipe), args.config
-    for name in ("out", "seed", "threads", "device", "checkpoint_every"):
+    for name in ("out", "seed", "threads", "device", "checkpoint_every", "scenes"):
         if getattr(args, name) is not None:
-            if args.resume and name in ("out", "seed"):
+            if args.resume and name in ("out", "seed", "scenes"):
                 raise ConfigError(f"--{name}", f"cannot change a resumed run (its folder and seed are in {source})")
             config[name] = getattr(args, name)
     return train_recipe(
@@ -245,8 +249,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             from sb3_rtw.experiments.evaluation import evaluate_model
 
             evaluate_model(
-                args.model, suite=args.suite, n_scenes=args.n_scenes, out=args.out, progress_bar=not args.no_progress_bar
-            )
+                args.model, suite=args.suite, n_scenes=args.n_scenes, out=args.out, progress_bar=not args.no_progress_bar,
+                scenes=args.scenes, csv=args.csv,
+            )  # fmt: skip
     except (ConfigError, FileNotFoundError) as error:
         return _fail(args.command, str(error), EXIT_USAGE)
     except Interrupted as error:

@@ -254,6 +254,12 @@ TRAIN_SCHEMA = Section(
         "threads": Value("int", low=1, doc="torch threads (default: torch's own; 1 makes runs repeat across machines)"),
         "device": Value("str", default="auto", doc="torch device: auto, cpu, cuda, cuda:1, ..."),
         "checkpoint_every": Value("int", low=1, nullable=True, doc="save <out>/checkpoint.zip every N timesteps"),
+        "scenes": Value(
+            "str",
+            nullable=True,
+            doc="NAVSIM metric caches to train on (cache root, metadata CSV or pickle; docs/navsim.md) instead of the "
+            "generated train split; env.scenes and sft.scenes then count these scenes",
+        ),
         "env": Section(
             {
                 "n_envs": Value("int", default=64, low=1, doc="DrivingVecEnv sub-envs"),

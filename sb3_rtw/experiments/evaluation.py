@@ -66,18 +66,19 @@ class SubsetEvaluator:
 
 
 def suite_table(
-    models: Mapping[str, Any], suite: str = "navtest", n_scenes: int | None = None, progress_bar: bool = False
-) -> dict[str, dict[str, float]]:
+    models: Mapping[str, Any], suite: str = "navtest", n_scenes: int | None = None, progress_bar: bool = False,
+    scenes: Sequence[Any] | None = None,
+) -> dict[str, dict[str, float]]:  # fmt: skip
     """NAVSIM-format rows on a suite with :func:`rtw_drive.evaluate`: Human, Constant velocity, one per model.
 
     Each row maps the table's keys (``nc dac ep ttc comfort pdms`` as mean x 100, ``epdms`` with the human
     filter on, as NAVSIM v2 reports it) and the open-loop columns to their values; models plan deterministically.
+    ``scenes`` (e.g. imported NAVSIM metric caches) replaces the suite.
     """
     rows: dict[str, dict[str, float]] = {}
     for i, (name, model) in enumerate(models.items()):
-        result = rtw_drive.evaluate(
-            model, suite=suite, n_scenes=n_scenes, name=name, baselines=i == 0, progress_bar=progress_bar
-        )
+        where = {"suite": suite} if scenes is None else {"scenes": list(scenes)}
+        result = rtw_drive.evaluate(model, n_scenes=n_scenes, name=name, baselines=i == 0, progress_bar=progress_bar, **where)
         for row_name, row in result.rows.items():
             row = dict(row)
             row["epdms_unfiltered"] = row.get("epdms", float("nan"))
@@ -99,16 +100,33 @@ def navtest_table(
 
 
 def evaluate_model(
-    path: str, suite: str = "navtest", n_scenes: int | None = None, out: str | None = None, progress_bar: bool = False
-) -> dict[str, dict[str, float]]:
-    """``sb3-rtw eval``: the NAVSIM-format table of a saved GRPO model on a suite (printed, optionally written)."""
+    path: str, suite: str = "navtest", n_scenes: int | None = None, out: str | None = None, progress_bar: bool = False,
+    scenes: str | None = None, csv: str | None = None,
+) -> dict[str, dict[str, float]]:  # fmt: skip
+    """``sb3-rtw eval``: the NAVSIM-format table of a saved GRPO model on a suite (printed, optionally written).
+
+    ``scenes``: NAVSIM metric caches (cache root, metadata CSV, pickle) to evaluate on instead of the suite;
+    ``csv``: also write the model's per-token scores there in NAVSIM's result layout (:func:`navsim_csv`).
+    """
     if not os.path.exists(path):
         raise FileNotFoundError(f"model: no such file {path!r}")
     model = GRPO.load(path, device="cpu")
     name = os.path.splitext(os.path.basename(path))[0]
+    loaded = None
+    if scenes is not None:
+        from sb3_rtw.experiments.training import load_scene_source
+
+        loaded = load_scene_source(scenes)[:n_scenes]
+        suite = f"{scenes} ({loaded[0].metadata.get('version', 'navsim')})"
+    elif csv is not None:
+        from sb3_rtw.experiments.config import ConfigError
+
+        raise ConfigError("--csv", "needs --scenes (NAVSIM metric caches): the CSV is NAVSIM's per-token result layout")
     if progress_bar:
         print(f"evaluating {path} on {suite} ({n_scenes or 'all'} scenes; a scene's first scoring builds its caches)")
-    rows = suite_table({name: model}, suite=suite, n_scenes=n_scenes, progress_bar=progress_bar)
+    rows = suite_table({name: model}, suite=suite, n_scenes=n_scenes, progress_bar=progress_bar, scenes=loaded)
+    if csv is not None and loaded is not None:
+        navsim_csv(model, loaded, csv)
     table = markdown_table(rows)
     print(f"{suite} ({n_scenes or 'all'} scenes), mean x 100:")
     print(table)
@@ -117,3 +135,26 @@ def evaluate_model(
         with open(out, "w") as f:
             f.write(table)
     return rows
+
+
+def navsim_csv(model: Any, scenes: Sequence[Any], path: str) -> dict[str, np.ndarray]:
+    """Write a model's deterministic plans' scores on imported NAVSIM scenes in NAVSIM's result layout (a CSV:
+    ``token``, ``valid``, one column per sub-score, ``score``; a last row ``average``), atomically."""
+    import csv as csv_module
+
+    from rtw_drive.scenes.navsim import NavsimScorer
+
+    from sb3_rtw.experiments.common import atomic_file
+
+    env = rtw_drive.DrivingEnv(scenes=list(scenes))
+    obs = np.stack([env.reset(seed=int(seed))[0] for seed in env.query_seeds])
+    env.close()
+    result = NavsimScorer(list(scenes))(predict_plans(model, obs))
+    columns = [c for c in result if c != "token"]
+    with atomic_file(path) as tmp, open(tmp, "w", newline="") as f:
+        writer = csv_module.writer(f)
+        writer.writerow(["token", "valid", *columns])
+        for i, token in enumerate(result["token"]):
+            writer.writerow([token, True, *(repr(float(result[c][i])) for c in columns)])
+        writer.writerow(["average", True, *(repr(float(np.mean(result[c]))) for c in columns)])
+    return result

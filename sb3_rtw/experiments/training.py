@@ -91,6 +91,34 @@ def train_recipe(
         return _train(config, progress_bar=progress_bar, verbose=verbose, resume=resume)
 
 
+def load_scene_source(path: str | None) -> list[Any] | None:
+    """The scenes of ``--scenes`` / the config key ``scenes``: NAVSIM metric caches (a cache root, a metadata CSV,
+    a pickle; :func:`rtw_drive.load_metric_caches`), or None when not given."""
+    if not path:
+        return None
+    from rtw_drive.scenes.navsim import MetricCacheError
+
+    try:
+        return rtw_drive.load_metric_caches(path)
+    except MetricCacheError as error:
+        raise ConfigError("scenes", str(error)) from None
+
+
+def clone_scene_plans(model: GRPO, scenes: list[Any], progress_bar: bool = True, **kwargs: Any) -> dict[str, Any]:
+    """SFT on given scenes (e.g. NAVSIM's): :func:`~sb3_rtw.experiments.common.clone_human_plans`'s behaviour
+    cloning of their human plans, with the same held-out share."""
+    from sb3_rtw.experiments.common import HELD_OUT_EVERY
+    from sb3_rtw.sft import behaviour_cloning, collect_demonstrations
+
+    env = rtw_drive.DrivingEnv(scenes=scenes)
+    obs, actions = collect_demonstrations(env, env.query_seeds, progress_bar=progress_bar)
+    n_val = max(1, len(scenes) // HELD_OUT_EVERY)
+    return behaviour_cloning(
+        model, obs[n_val:], actions[n_val:], progress_bar=progress_bar, validation=(obs[:n_val], actions[:n_val]),
+        l2_dims=2, **kwargs,
+    )  # fmt: skip
+
+
 def resume_config(folder: str) -> dict[str, Any]:
     """The validated config of the run in ``folder`` (its ``config.yaml``), with ``out`` set to ``folder``."""
     path = os.path.join(folder, RUN_CONFIG)
@@ -132,9 +160,15 @@ def _train(config: dict[str, Any], progress_bar: bool, verbose: int, resume: boo
     th.manual_seed(seed)
 
     env_cfg = dict(config.get("env") or {})
-    train_seeds = np.asarray(rtw_drive.suite_seeds("train"))
-    rl_seeds = train_seeds[: int(env_cfg.get("scenes") or len(train_seeds))]
-    venv = train_subset_env(int(env_cfg.get("n_envs", 64)), rl_seeds)
+    navsim_scenes = load_scene_source(config.get("scenes"))
+    if navsim_scenes is None:
+        train_seeds = np.asarray(rtw_drive.suite_seeds("train"))
+        rl_seeds = train_seeds[: int(env_cfg.get("scenes") or len(train_seeds))]
+        venv = train_subset_env(int(env_cfg.get("n_envs", 64)), rl_seeds)
+    else:  # NAVSIM metric caches (docs/navsim.md): seeds are the scenes' positions in the loaded list
+        train_seeds = np.arange(len(navsim_scenes))
+        rl_seeds = train_seeds[: int(env_cfg.get("scenes") or len(train_seeds))]
+        venv = rtw_drive.DrivingVecEnv(num_envs=int(env_cfg.get("n_envs", 64)), scenes=[navsim_scenes[i] for i in rl_seeds])
     paths: dict[str, str] = {}
     stage_zips = [f"{stage.name}_end.zip" for stage in stages]
     start = latest_checkpoint(out, ["sft.zip", *stage_zips, CHECKPOINT]) if resume else None
@@ -149,7 +183,10 @@ def _train(config: dict[str, Any], progress_bar: bool, verbose: int, resume: boo
             sft = dict(config["sft"])
             demo_seeds = train_seeds[: int(sft.pop("scenes", len(train_seeds)))]
             with no_traceback_on_interrupt(f"SFT (nothing saved; sb3-rtw train --resume {out} runs it again)"):
-                clone_human_plans(model, demo_seeds, progress_bar=progress_bar, seed=seed, **sft)
+                if navsim_scenes is None:
+                    clone_human_plans(model, demo_seeds, progress_bar=progress_bar, seed=seed, **sft)
+                else:
+                    clone_scene_plans(model, [navsim_scenes[i] for i in demo_seeds], progress_bar, seed=seed, **sft)
             model.save(os.path.join(out, "sft.zip"))
     if os.path.exists(os.path.join(out, "sft.zip")):
         paths["sft"] = os.path.join(out, "sft.zip")
@@ -199,7 +236,7 @@ def _train(config: dict[str, Any], progress_bar: bool, verbose: int, resume: boo
         with no_traceback_on_interrupt(f"the evaluation (the checkpoints are saved; sb3-rtw train --resume {out} evaluates)"):
             rows = suite_table(
                 {name: model}, suite=eval_cfg.get("suite", "navtest"), n_scenes=eval_cfg.get("n_scenes"),
-                progress_bar=progress_bar,
+                progress_bar=progress_bar, scenes=navsim_scenes,
             )  # fmt: skip
         paths["table"] = os.path.join(out, "table.md")
         with open(paths["table"], "w") as f:
