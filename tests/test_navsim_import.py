@@ -277,3 +277,20 @@ def test_second_load_comes_from_the_store(tmp_path, monkeypatch):
     entry.write_bytes(b"damaged")
     again = load_metric_cache(paths[0])
     assert again.to_dict() == first[0].to_dict()
+
+
+def test_driving_env_on_imported_scenes(v2_scenes):
+    scenes = v2_scenes[:3]
+    env = rtw_drive.DrivingEnv(scenes=scenes)
+    assert list(env.query_seeds) == [0, 1, 2]
+    obs, info = env.reset(seed=1)
+    assert env.scene is scenes[1] and np.all(np.isfinite(obs))
+    plan = np.asarray(info["human_plan"], dtype=np.float64)
+    _, _, terminated, _, info = env.step(plan.reshape(env.action_space.shape))
+    assert terminated
+    want = rtw_drive.score(scenes[1], plan[None])
+    for key in ("pdms", "epdms", "ep", "hc"):
+        assert info["metrics"][key] == pytest.approx(float(want[key][0]), abs=1e-9)
+    venv = rtw_drive.DrivingVecEnv(num_envs=2, scenes=scenes)
+    assert venv.reset().shape[0] == 2
+    venv.close()
