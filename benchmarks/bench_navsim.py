@@ -66,7 +66,18 @@ def bench_load(version: str, repeats: int) -> dict:
 
 
 def bench_memory(version: str) -> dict:
+    """In a fresh process (the resident set of this one already holds what earlier steps freed)."""
+    import json
+    import subprocess
+
+    out = subprocess.run([sys.executable, __file__, "--memory-child", version], capture_output=True, text=True, check=True)
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def _memory(version: str) -> dict:
     csv_path = DATA / expected()["metadata_csv"][version]
+    warm_up = load_metric_caches(DATA / expected()["caches"][0]["files"][version], cache_dir=False)
+    NavsimScorer(warm_up)(np.zeros((1, 8, 3)))  # the modules loading and scoring import, outside the measurement
     gc.collect()
     rss0 = _rss_mb()
     tracemalloc.start()
@@ -134,7 +145,13 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=3, help="load timings per mode (alternating)")
     parser.add_argument("--per-call", type=int, default=32, help="plans scored with the per-call unpickling pattern")
     parser.add_argument("--skip", nargs="*", default=[], choices=["load", "memory", "throughput", "conformance"])
+    parser.add_argument("--memory-child", default=None, help=argparse.SUPPRESS)
     args = parser.parse_args()
+    if args.memory_child:
+        import json
+
+        print(json.dumps(_memory(args.memory_child)))
+        return
     for version in args.versions:
         print(f"## {version}")
         if "load" not in args.skip:
