@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import rtw_drive
 from navsim_expected import DATA, MIN_AGREEMENT, agreement, expected, plans_of
-from rtw_drive.scenes.navsim import NavsimScorer, load_metric_caches
+from rtw_drive.scenes.navsim import NavsimScorer, load_metric_caches, pdm_score
 
 EXPECTED = expected()
 RECORDS = EXPECTED["caches"]
@@ -71,13 +71,16 @@ def test_navsim_pdm_score_columns(imported):
         assert np.mean(np.abs(res["score"] - want) <= 1e-6) >= 0.995
 
 
-def test_drop_in_accepts_paths_mappings_and_repeats(imported):
+def test_drop_in_accepts_paths_mappings_and_repeats(imported, monkeypatch):
     version, _ = imported
     rec = RECORDS[5]
     group = np.repeat(plans_of(rec)[:1], 4, axis=0)  # a GRPO group: one token, repeated
     path = DATA / rec["files"][version]
+    loads = []
+    monkeypatch.setattr(pdm_score, "load_metric_caches", lambda *a, **k: loads.append(a) or load_metric_caches(*a, **k))
     a = rtw_drive.navsim_pdm_score(path, group, [rec["token"]] * 4, cache_dir=False)
     b = rtw_drive.navsim_pdm_score(path, {rec["token"]: group}, cache_dir=False)
+    assert len(loads) == 1, "the second call must reuse the scenes the first one loaded"
     for col in a:
         if col != "token":
             assert np.all(a[col] == a[col][0]) and np.array_equal(a[col], b[col])
