@@ -62,6 +62,7 @@ def test_one_pickle_scene_and_metadata(version):
     assert meta["token"] == REC["token"] and meta["log_name"] == REC["log_name"]
     assert meta["version"] == version and meta["timepoint_us"] == REC["timepoint_us"]
     assert meta["human_source"] == ("human_trajectory" if version == "v2" else "pdm_closed")
+    assert meta["frames_after_4s_with_objects"] == 0  # the fixture's v1.1 frames past 4 s are empty; v2 has 41
     assert scene.ep_reference is not None and scene.ep_reference.shape == (41, 3)
     # the stored PDM-Closed trajectory starts at the ego's rear axle
     np.testing.assert_allclose(scene.ep_reference[0], scene.ego.pose, atol=1e-9)

@@ -296,7 +296,10 @@ def _agents(frames: list[list[dict[str, Any]]], ego_pose: np.ndarray) -> tuple[l
         st[:, 3] = np.where(v, speed, 0.0)
         size = {"length": first[t]["length"], "width": first[t]["width"]}
         agents.append(Agent(id=ids[t], kind=kind, **size, states=st, valid=v.copy(), subtype=subtype))
-    notes: dict[str, Any] = {"objects_only_after_4s": len(beyond)}
+    notes: dict[str, Any] = {
+        "objects_only_after_4s": len(beyond),
+        "frames_after_4s_with_objects": sum(1 for frame in frames[n:] if frame),
+    }
     if not numeric:
         notes["agent_tokens"] = {str(ids[t]): t for t in tokens}
     return agents, notes

@@ -23,7 +23,7 @@ import numpy as np
 from rtw_drive.scenes.scene import Scene
 
 #: bumped whenever the converter's output changes
-FORMAT = 1
+FORMAT = 2
 ENV_VAR = "RTW_DRIVE_CACHE_DIR"
 
 
