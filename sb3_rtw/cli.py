@@ -49,7 +49,8 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--rl-scenes", type=int, default=None, help="override the train scenes per stage epoch")
     demo.add_argument("--walk-delta", type=float, default=None, help="override the Walk endpoint step in metres (10)")
     demo.add_argument(
-        "--threads", type=int, default=None, help="torch threads (default 1: the table is then the same on any machine)"
+        "--threads", type=int, default=None,
+        help="torch threads (default 1: the table is then the same on this machine; another CPU may differ a little)",
     )
     demo.add_argument(
         "--checkpoint-every",
@@ -142,7 +143,11 @@ def recipes_config(args: argparse.Namespace) -> Any:
         overrides["ppo"] = False
     if args.quick:
         overrides.setdefault("out", "runs/recipes_quick")
-    return _checked_options(RecipesConfig.quick if args.quick else RecipesConfig, overrides)
+    config = _checked_options(RecipesConfig.quick if args.quick else RecipesConfig, overrides)
+    from sb3_rtw.experiments.evaluation import check_n_scenes
+
+    check_n_scenes(config.n_scenes, config.suite)  # before any SFT runs (the tables are made at the end)
+    return config
 
 
 def _checked_options(make: Callable[..., Any], overrides: dict[str, Any]) -> Any:
@@ -219,6 +224,10 @@ def _train(args: argparse.Namespace) -> Any:
         config, source = resume_config(args.resume), os.path.join(args.resume, "config.yaml")
     else:
         config, source = load_train_config(args.config, recipe=args.recipe), args.config
+    if args.device is not None:
+        from sb3_rtw.experiments.config import check_device
+
+        check_device(args.device, "--device")
     for name in ("out", "seed", "threads", "device", "checkpoint_every"):
         if getattr(args, name) is not None:
             if args.resume and name in ("out", "seed"):

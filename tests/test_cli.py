@@ -219,7 +219,7 @@ def test_demo_quick_end_to_end(tmp_path):
         assert 0.0 <= row["pdms"] <= 100.0
     stages = [r["stage"] for r in summary["history"]]
     assert stages[0] == "sft" and "run" in stages and "walk" in stages
-    assert "Walk PDMS" in proc.stdout
+    assert "navtest PDMS, seed 0: SFT" in proc.stdout and "--quick is a smoke test" in proc.stdout
     plugins, tags = _tb_plugins_and_tags(str(out / "tb"))
     assert {"images", "hparams"} <= plugins
     assert {"rollout/pdms", "rollout/nc", "schedule/stage", "eval/pdms", "sft/loss", "rollout/group_reward_range"} <= tags

@@ -3,7 +3,8 @@
 Discovered when the tests are collected: one test per markdown file for its Python blocks, one for its shell lines.
 
 **Python blocks** (```` ```python ````): the blocks of one file run in order in one namespace (a later block may use
-what an earlier one defined), in a temporary folder that links the repository's top-level entries (so that
+what an earlier one defined), in a fresh interpreter per file (a snippet that works only because something else
+imported a module first fails here, as it would for a reader), in a temporary folder that links the repository's top-level entries (so that
 ``configs/...`` or ``tests/data/...`` resolve and outputs such as ``runs/`` land in the temporary folder). An HTML
 comment right before a block (invisible on GitHub) adapts it for the test, the block's text staying what a reader
 runs:
@@ -36,8 +37,8 @@ import json
 import os
 import re
 import shlex
+import subprocess
 import sys
-import traceback
 
 import pytest
 
@@ -126,27 +127,43 @@ def _python_files() -> list[str]:
     return [p for p in DOCS if any(b.info in ("python", "py", "python3") for b in parse_blocks(p))]
 
 
+#: runs the Python blocks of one markdown file in order, in one namespace, in a fresh interpreter (as a reader does: no
+#: module imported by another test, or by an earlier file, can make a snippet pass that fails on its own)
+RUNNER = """
+import contextlib, io, json, sys, traceback
+import matplotlib
+matplotlib.use("Agg")
+namespace = {"__name__": "__doc_snippet__"}
+for where, setup, code in json.load(open(sys.argv[1])):
+    try:
+        if setup:
+            exec(compile(setup, where + " (doc-test setup)", "exec"), namespace)
+        with contextlib.redirect_stdout(io.StringIO()):
+            exec(compile(code, where, "exec"), namespace)
+    except BaseException:
+        print("the snippet at " + where + " failed:\\n" + traceback.format_exc(limit=-8), file=sys.stderr)
+        sys.exit(1)
+"""
+
+
 @pytest.mark.parametrize("path", _python_files())
 def test_python_snippets_run(path, doc_folder):
-    import matplotlib
-
-    matplotlib.use("Agg")
-    namespace: dict = {"__name__": "__doc_snippet__"}
+    blocks = []
     for block in parse_blocks(path):
         if block.info not in ("python", "py", "python3"):
             continue
         adapted = _adapt(block)
-        if adapted is None:
-            continue
-        setup, code = adapted
-        where = f"{block.path}:{block.line}"
-        try:
-            if setup:
-                exec(compile(setup, f"{where} (doc-test setup)", "exec"), namespace)
-            with contextlib.redirect_stdout(io.StringIO()):
-                exec(compile(code, where, "exec"), namespace)
-        except Exception:
-            pytest.fail(f"the snippet at {where} failed:\n{traceback.format_exc(limit=-8)}", pytrace=False)
+        if adapted is not None:
+            blocks.append((f"{block.path}:{block.line}", *adapted))
+    (doc_folder / "_blocks.json").write_text(json.dumps(blocks))
+    (doc_folder / "_run_blocks.py").write_text(RUNNER)
+    env = {**os.environ, "MPLBACKEND": "Agg"}
+    proc = subprocess.run(
+        [sys.executable, "_run_blocks.py", "_blocks.json"], cwd=doc_folder, env=env, capture_output=True, text=True,
+        timeout=600,
+    )  # fmt: skip
+    if proc.returncode != 0:
+        pytest.fail(proc.stderr[-6000:] or f"exit status {proc.returncode}", pytrace=False)
 
 
 # ------------------------------------------------------------------------------------------------ shell lines

@@ -35,6 +35,13 @@ _LAZY = {
     "load_commonroad": "rtw_drive.scenes.commonroad",
 }
 
+#: the public submodules, each an attribute of ``rtw_drive`` (imported on first use): ``rtw_drive.evaluation.X`` works
+#: in a fresh interpreter without ``import rtw_drive.evaluation``
+SUBMODULES = (
+    "distributed", "env", "evaluation", "observation", "registration", "render", "scenes", "scoring", "testing",
+    "vec_env",
+)  # fmt: skip
+
 __all__ = [
     "METRIC_KEYS",
     "Agent",
@@ -51,7 +58,13 @@ __all__ = [
 def __getattr__(name: str) -> Any:
     if name in _LAZY:
         return getattr(importlib.import_module(_LAZY[name]), name)
+    if name in SUBMODULES:  # importing a submodule also sets it as this attribute
+        return importlib.import_module(f"{__name__}.{name}")
     raise AttributeError(f"module 'rtw_drive' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted({*globals(), *_LAZY, *SUBMODULES})
 
 
 register_envs()

@@ -345,7 +345,7 @@ def evaluate(
     :param obs: observation kind for a callable planner ("vector", "bev" or "dict")
     :param on_invalid: "raise" or "zero" for NaN / inf plans of the planner
     :param baselines: add the "Human" and "Constant velocity" rows
-    :param progress_bar: show a tqdm progress bar over the planner's and the scorer's batches
+    :param progress_bar: show a tqdm progress bar of the scenes (a scene counts once all its rows are scored)
     """
     if on_invalid not in ON_INVALID:
         raise ValueError(f"on_invalid must be one of {list(ON_INVALID)}, got {on_invalid!r}")
@@ -361,8 +361,8 @@ def evaluate(
         raise ValueError(f"n_scenes must be in [1, {len(store.seeds)}], got {n_scenes}")
     from tqdm.auto import tqdm
 
-    n_rows = (planner is not None) + 2 * bool(baselines)
-    bar = tqdm(total=len(seeds) * (1 + n_rows), desc=f"evaluate {name}", unit="scene", disable=not progress_bar)
+    # the bar counts scenes: a scene is done once every row's plan of it is scored (planning is counted with its batch)
+    bar = tqdm(total=len(seeds), desc=f"evaluate {name}", unit="scene", disable=not progress_bar)
     store.prefetch(seeds)
     scene_list = [store.scene(s) for s in seeds]
     kind = _obs_kind_of(planner, obs)
@@ -374,10 +374,7 @@ def evaluate(
             items = [store.observation(s, kind) for s in seeds[b : b + batch_size]]
             batch = {k: np.stack([it[k] for it in items]) for k in items[0]} if kind == "dict" else np.stack(items)
             chunks.append(run_planner(planner, batch))
-            bar.update(len(items))
         plan_sets[name] = np.concatenate(chunks)
-    else:
-        bar.update(len(seeds))
     human = human_plans(scene_list)
     baseline_sets: dict[str, np.ndarray] = {}
     if baselines:
@@ -386,15 +383,18 @@ def evaluate(
     plan_sets = {**baseline_sets, **plan_sets}
 
     n = len(scene_list)
-    metrics: dict[str, dict[str, np.ndarray]] = {}
-    for row, plans in plan_sets.items():
-        arr, bad = check_plans(plans, n, on_invalid if row == name else "raise", name=f"plans of {row!r}")
-        parts = []
-        for b in range(0, n, batch_size):
-            idx = np.arange(len(arr[b : b + batch_size]))
-            parts.append(score_plans(scene_list[b : b + batch_size], arr[b : b + batch_size], idx, bad[b : b + batch_size]))
-            bar.update(len(idx))
-        metrics[row] = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+    checked = {
+        row: check_plans(plans, n, on_invalid if row == name else "raise", name=f"plans of {row!r}")
+        for row, plans in plan_sets.items()
+    }
+    parts: dict[str, list[dict[str, np.ndarray]]] = {row: [] for row in plan_sets}
+    for b in range(0, n, batch_size):  # scene batch by scene batch, every row (a plan's scores do not depend on its batch)
+        batch_scenes = scene_list[b : b + batch_size]
+        idx = np.arange(len(batch_scenes))
+        for row, (arr, bad) in checked.items():
+            parts[row].append(score_plans(batch_scenes, arr[b : b + batch_size], idx, bad[b : b + batch_size]))
+        bar.update(len(idx))
+    metrics = {row: {k: np.concatenate([p[k] for p in ps]) for k in ps[0]} for row, ps in parts.items()}
     bar.close()
 
     # the human row: the human plan scored as any plan (tracked), with the open-loop values of the human plan

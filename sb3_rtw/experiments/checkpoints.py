@@ -2,7 +2,8 @@
 
 - :func:`graceful_interrupt`: while training, the first Ctrl-C (SIGINT) asks training to stop at the next env step
   (:class:`StopOnInterrupt` returns False there); GRPO puts the counters of the rollout it cuts short back to the
-  rollout's start, so the model saved next is the state between two updates. A second Ctrl-C stops at once.
+  rollout's start, so the model saved next is the state between two updates. A second Ctrl-C stops at once. The
+  command then prints one line (:class:`Interrupted`'s), nothing at the Ctrl-C itself.
 - :class:`PeriodicCheckpoint`: ``<out>/checkpoint.zip`` every ``every`` timesteps (saved atomically, between updates).
 - :func:`latest_checkpoint`: which of a run folder's zips is the furthest along (``num_timesteps``, read from the zip
   without loading it), so that ``--resume DIR`` continues from it with the same stage schedule (the schedule's state
@@ -18,6 +19,7 @@ import os
 import signal
 import sys
 import threading
+import warnings
 import zipfile
 from collections.abc import Callable, Iterator, Sequence
 from typing import Any
@@ -48,12 +50,14 @@ class InterruptFlag:
 
 
 @contextlib.contextmanager
-def graceful_interrupt(message: str = "Ctrl-C: stopping after this step and saving a checkpoint (Ctrl-C again to quit now)"):
+def graceful_interrupt(message: str | None = None):
     """Turn the first SIGINT into a request (:attr:`InterruptFlag.requested`) instead of a ``KeyboardInterrupt``.
 
-    Outside the main thread (where signal handlers cannot be set) it yields a flag that is never set.
+    Outside the main thread (where signal handlers cannot be set) it yields a flag that is never set. The commands
+    print nothing at the first Ctrl-C: training stops at the next env step and the one line of :class:`Interrupted`
+    says what was saved and how to go on (a second Ctrl-C stops at once, saving nothing).
 
-    :param message: printed to stderr at the first Ctrl-C
+    :param message: printed to stderr at the first Ctrl-C (None: nothing)
     """
     flag = InterruptFlag()
     if threading.current_thread() is not threading.main_thread():
@@ -64,7 +68,8 @@ def graceful_interrupt(message: str = "Ctrl-C: stopping after this step and savi
         if flag.requested:
             raise KeyboardInterrupt
         flag.requested = True
-        print(message, file=sys.stderr, flush=True)
+        if message:
+            print(message, file=sys.stderr, flush=True)
 
     previous = signal.signal(signal.SIGINT, handler)
     try:
@@ -127,6 +132,62 @@ def zip_num_timesteps(path: str) -> int | None:
         return None
 
 
+def read_model_zip(path: str, key: str = "model") -> dict[str, Any]:
+    """The ``data`` of an SB3 model zip (its constructor arguments, spaces, ``policy_class``), read without building it.
+
+    What a user may pass by mistake is a :class:`~sb3_rtw.experiments.config.ConfigError` naming ``key``: a file that is
+    not a zip or is truncated, a zip that no SB3 ``save`` wrote.
+
+    :param path: the zip
+    :param key: the option or config key that named it (for the message)
+    :raises FileNotFoundError: when ``path`` does not exist
+    """
+    import zlib
+
+    from stable_baselines3.common.save_util import json_to_data
+
+    from sb3_rtw.experiments.config import ConfigError
+
+    if not os.path.isfile(path):
+        raise FileNotFoundError(f"{key}: no such file {path!r}")
+    try:
+        with zipfile.ZipFile(path) as archive:
+            names = set(archive.namelist())
+            if "data" not in names:
+                torch_file = any(name.endswith("data.pkl") for name in names)
+                what = "a torch file: a policy saved by policy.save, or a truncated model zip" if torch_file else "truncated?"
+                raise ConfigError(key, f"{path!r} is no model saved by GRPO.save: a zip without its 'data' entry ({what})")
+            text = archive.read("data").decode()
+    except (zipfile.BadZipFile, zlib.error, EOFError, UnicodeDecodeError, OSError) as error:
+        reason = "not a zip file" if isinstance(error, zipfile.BadZipFile) else f"unreadable ({error})"
+        raise ConfigError(key, f"{path!r} is not a model saved by GRPO.save ({reason}; truncated or another format?)") from None
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            return json_to_data(text)
+    except ValueError as error:
+        raise ConfigError(key, f"{path!r}: its 'data' entry is not SB3's JSON ({error})") from None
+
+
+def zip_planner(data: dict[str, Any]) -> str | None:
+    """The ``--planner`` name (``gaussian``, ``token``, ``diffusion``) of a model zip's ``policy_class`` (None: none)."""
+    from sb3_rtw.policies import POLICY_ALIASES, DiffusionTrajectoryPolicy, RunWalkPolicy, TokenTrajectoryPolicy
+
+    policy_class = data.get("policy_class")
+    if isinstance(policy_class, str):  # saved with the alias
+        policy_class = POLICY_ALIASES.get(policy_class)
+    heads = {"gaussian": RunWalkPolicy, "token": TokenTrajectoryPolicy, "diffusion": DiffusionTrajectoryPolicy}
+    if isinstance(policy_class, type):
+        return next((name for name, head in heads.items() if issubclass(policy_class, head)), None)
+    return None
+
+
+def policy_name(data: dict[str, Any]) -> str:
+    """The name of a model zip's policy class, for messages."""
+    policy_class = data.get("policy_class")
+    return getattr(policy_class, "__name__", str(policy_class))
+
+
 def latest_checkpoint(folder: str, names: Sequence[str]) -> str | None:
     """The zip among ``folder/<name>`` furthest along (largest ``num_timesteps``; on a tie the later in ``names``).
 
@@ -175,7 +236,10 @@ __all__ = [
     "graceful_interrupt",
     "latest_checkpoint",
     "no_traceback_on_interrupt",
+    "policy_name",
+    "read_model_zip",
     "stage_summary",
     "write_json",
     "zip_num_timesteps",
+    "zip_planner",
 ]

@@ -274,7 +274,12 @@ TRAIN_SCHEMA = Section(
             optional=True,
             doc="behaviour cloning before the recipe (omit to skip)",
         ),
-        "init": Value("str", nullable=True, doc="a model zip to start from instead of SFT"),
+        "init": Value(
+            "str",
+            nullable=True,
+            doc="a model zip whose policy weights start a fresh schedule instead of SFT (they are the first stage's KL "
+            "reference; its planner must be this planner; --resume DIR continues a run)",
+        ),
         "recipe": Section(
             {"name": Value("str", choices=_recipes, doc="recipe name (or --recipe)")},
             optional=True,
@@ -348,6 +353,7 @@ def validate_train_config(
         raise ConfigError(
             "recipe.name", f"must be one of {', '.join(repr(r) for r in _recipes())}, got {section['name']!r}", source
         )
+    _refuse_empty(config, source)
     name = recipe or (section.get("name") if isinstance(section, Mapping) else None)
     if name is None:
         raise ConfigError("recipe.name", f"give --recipe NAME or recipe.name, one of {', '.join(_recipes())}", source)
@@ -362,6 +368,27 @@ def validate_train_config(
     return checked
 
 
+#: the keys that say what a run trains (a config with none of them, or only a recipe name, is refused)
+TRAINING_KEYS = ("sft", "init", "env", "grpo", "policy_kwargs", "eval")
+
+
+def _refuse_empty(config: Mapping[str, Any], source: str | None) -> None:
+    """An empty config, or one that sets nothing about what to train, is a mistake, not GRPO's defaults on a random
+    policy for minutes with no SFT and no table."""
+    recipe = config.get("recipe")
+    recipe_settings = [k for k in recipe if k != "name"] if isinstance(recipe, Mapping) else []
+    if any(config.get(key) is not None for key in TRAINING_KEYS) or recipe_settings:
+        return
+    what = "is empty" if not config else f"sets only {', '.join(sorted(map(str, config)))}"
+    raise ConfigError(
+        "",
+        f"the config {what}: it would train GRPO's defaults from a random policy on the whole train split, with no "
+        f"SFT and no table; set at least one of {', '.join(TRAINING_KEYS)} or the recipe's settings "
+        "(start from configs/run_then_walk.yaml, or configs/quick.yaml for a smoke test)",
+        source,
+    )
+
+
 def _check_values(config: Mapping[str, Any], source: str | None) -> None:
     """What the schema cannot say: the recipe's own argument checks, an ``init`` file that exists."""
     from sb3_rtw.recipes import get_recipe
@@ -371,9 +398,47 @@ def _check_values(config: Mapping[str, Any], source: str | None) -> None:
         get_recipe(config["recipe"]["name"], **kwargs)
     except (ValueError, TypeError) as error:
         raise ConfigError("recipe", str(error), source) from None
+    try:
+        check_device(config.get("device", "auto"))
+    except ConfigError as error:
+        raise ConfigError(error.key, error.message, source) from None
     init = config.get("init")
-    if init and not os.path.exists(init):
-        raise ConfigError("init", f"no such file {init!r}", source)
+    if init:
+        if not os.path.exists(init):
+            raise ConfigError("init", f"no such file {init!r}", source)
+        if config.get("sft"):
+            raise ConfigError("init", "starts from a saved model instead of SFT: give init or the sft section, not both", source)
+        from sb3_rtw.experiments.checkpoints import policy_name, zip_planner
+        from sb3_rtw.experiments.evaluation import check_planner_zip
+
+        try:
+            data = check_planner_zip(init, "init")
+        except ConfigError as error:
+            raise ConfigError(error.key, error.message, source) from None
+        planner = zip_planner(data)
+        if planner != config["planner"]:
+            raise ConfigError(
+                "init",
+                f"{init!r} holds the {planner} head ({policy_name(data)}) but planner is {config['planner']!r}: "
+                f"set planner: {planner}",
+                source,
+            )
+
+
+def check_device(device: str, key: str = "device") -> str:
+    """``device`` if it is ``auto`` or a device string torch reads (``cpu``, ``cuda``, ``cuda:1``, ``mps``, ...),
+    else a one-line :class:`ConfigError` naming ``key`` (a typo such as ``cdua`` is otherwise torch's traceback)."""
+    import torch as th
+
+    if device == "auto":
+        return device
+    try:
+        th.device(device)
+    except (RuntimeError, TypeError, ValueError):
+        close = difflib.get_close_matches(str(device), ["auto", "cpu", "cuda", "mps"], n=1, cutoff=0.5)
+        hint = f" (did you mean {close[0]!r}?)" if close else ""
+        raise ConfigError(key, f"must be auto or a torch device (cpu, cuda, cuda:1, mps, ...), got {device!r}{hint}") from None
+    return device
 
 
 def load_train_config(path: str, recipe: str | None = None) -> dict[str, Any]:
@@ -414,4 +479,13 @@ def describe_schema(section: Section = TRAIN_SCHEMA, prefix: str = "") -> list[s
     return lines
 
 
-__all__ = ["TRAIN_SCHEMA", "ConfigError", "Section", "Value", "describe_schema", "load_train_config", "validate_train_config"]
+__all__ = [
+    "TRAIN_SCHEMA",
+    "ConfigError",
+    "Section",
+    "Value",
+    "check_device",
+    "describe_schema",
+    "load_train_config",
+    "validate_train_config",
+]

@@ -104,9 +104,11 @@ class DemoConfig:
     :param policy_kwargs: extra policy keyword arguments
     :param threads: torch intra-op threads for the whole run. The results depend on the order of floating-point
         reductions, which depends on the thread count (the same seed gives SFT PDMS 84.3 with 1 thread and 56.7
-        with 2 on the default budgets), so the demo pins it to make its table reproducible on any machine.
+        with 2 on the default budgets), so the demo pins it: its table then repeats on the same machine (another CPU
+        may still differ in the last digits: the order of a reduction also depends on the CPU's vector width).
     :param checkpoint_every: save ``out/checkpoint.zip`` every this many GRPO timesteps (None: only at the stage
         ends and on Ctrl-C)
+    :param smoke_test: the budget is ``--quick``'s (:meth:`quick`), a smoke test: the printed verdict says so
     """
 
     planner: str = "gaussian"
@@ -140,11 +142,13 @@ class DemoConfig:
     policy_kwargs: dict[str, Any] | None = None
     threads: int = 1
     checkpoint_every: int | None = None
+    smoke_test: bool = False
 
     @classmethod
     def quick(cls, **overrides: Any) -> DemoConfig:
-        """The ``--quick`` budget (about 2 minutes on 2 cores): every step runs, on tiny subsets."""
+        """The ``--quick`` budget (QUICK_WALL on 2 cores), a smoke test: every step runs, on tiny subsets."""
         values: dict[str, Any] = dict(
+            smoke_test=True,
             n_envs=16,
             sft_scenes=256,
             sft_epochs=8,
@@ -437,6 +441,8 @@ def _table_step(
             "mean x 100, EPDMS with the human filter\n\n"
         )
         f.write(table_md)
+    if getattr(model, "_logger", None) is None:  # a resumed run whose training had ended: nothing logged yet here
+        model.set_logger(configure(os.path.join(run.out, "tb", "report"), ["tensorboard"]))
     log_hparams(
         model.logger,
         {**{k: v for k, v in dataclasses.asdict(config).items() if k not in ("policy_kwargs", "out")}},
@@ -507,20 +513,40 @@ def _write_summary(
     return summary
 
 
+def verdict(rows: Mapping[str, Mapping[str, float]], config: DemoConfig) -> str:
+    """The demo's one-line verdict: what was measured on its one seed, and what that can and cannot say.
+
+    One seed cannot say whether Walk beats Run and SFT (the difference between two CPUs running the same command is
+    of the size of the demo's effect), so the line states the measured PDMS and differences and points to ``sb3-rtw
+    recipes`` (seeds and paired intervals); under ``--quick`` it says that the budget is a smoke test.
+    """
+    walk, run_pdms, sft = (float(rows[name]["pdms"]) for name in ("Walk", "Run", "SFT"))
+    line = (
+        f"navtest PDMS, seed {config.seed}: SFT {sft:.1f}, Run {run_pdms:.1f}, Walk {walk:.1f} "
+        f"(Walk - Run {walk - run_pdms:+.1f}, Walk - SFT {walk - sft:+.1f})"
+    )
+    if max(abs(walk - sft), abs(run_pdms - sft)) < 0.05:
+        line += "; Run and Walk left SFT's PDMS unchanged"
+    if config.smoke_test:
+        return line + "; --quick is a smoke test: its budget checks that every step runs, too small to compare the stages"
+    return line + "; one seed is no verdict: sb3-rtw recipes compares the recipes over seeds with paired intervals"
+
+
 def _print_summary(run: _DemoRun, rows: Mapping[str, Mapping[str, float]], table_md: str, n_final: int) -> None:
-    """Print the final table, the verdict, the files written and the timings."""
+    """Print the final table, the verdict, the files written and the timings (of this process: a resumed run did
+    its SFT earlier)."""
     paths, timings = run.paths, run.timings
     print()
     print(f"navtest ({n_final} scenes), mean x 100:")
     print(table_md)
-    walk, run_pdms, sft = rows["Walk"]["pdms"], rows["Run"]["pdms"], rows["SFT"]["pdms"]
-    verdict = "beats" if walk > max(run_pdms, sft) else "does not beat"
-    print(f"Walk PDMS {walk:.1f} vs Run {run_pdms:.1f} vs SFT {sft:.1f}: Walk {verdict} both")
+    print(verdict(rows, run.config))
     for key in ("table", "evolution", "panels", "summary", "sft", "run_end", "walk_end"):
-        print(f"  {key:10s} {paths[key]}")
+        if key in paths:
+            print(f"  {key:10s} {paths[key]}")
     print(f"  tensorboard --logdir {os.path.join(run.out, 'tb')}")
-    parts = ", ".join(f"{k} {timings[k]:.0f}s" for k in ("sft", "run_walk", "report"))
-    print(f"total {timings['total']:.0f}s ({parts})")
+    parts = ", ".join(f"{k} {timings[k]:.0f}s" for k in ("sft", "run_walk", "report") if k in timings)
+    resumed = "; resumed: SFT ran before" if "sft" not in timings else ""
+    print(f"total {timings['total']:.0f}s ({parts}{resumed})")
 
 
 def _run_demo(config: DemoConfig, progress_bar: bool = True, verbose: int = 1, resume: bool = False) -> dict[str, Any]:

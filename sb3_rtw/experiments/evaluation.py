@@ -98,13 +98,96 @@ def navtest_table(
     return {name: rows[name] for name in (*TABLE_ROWS, *models) if name in rows}
 
 
+def check_suite(suite: str, key: str = "--suite") -> str:
+    """``suite`` if it is one of rtw_drive's suites, else a one-line :class:`ConfigError` (with "did you mean")."""
+    import difflib
+
+    from sb3_rtw.experiments.config import ConfigError
+
+    if suite not in rtw_drive.SUITES:
+        close = difflib.get_close_matches(str(suite), list(rtw_drive.SUITES), n=1, cutoff=0.6)
+        hint = f" (did you mean {close[0]!r}?)" if close else ""
+        allowed = ", ".join(repr(name) for name in rtw_drive.SUITES)
+        raise ConfigError(key, f"must be one of {allowed}, got {suite!r}{hint}")
+    return suite
+
+
+def check_n_scenes(n_scenes: int | None, suite: str, key: str = "--n-scenes") -> int | None:
+    """``n_scenes`` if it is None (all) or in ``[1, size of suite]``, else a one-line :class:`ConfigError`."""
+    from sb3_rtw.experiments.config import ConfigError
+
+    size = int(rtw_drive.SUITES[check_suite(suite)])
+    if n_scenes is not None and not 1 <= int(n_scenes) <= size:
+        raise ConfigError(key, f"must be a number of scenes in [1, {size}] ({suite} has {size}; omit it for all), got {n_scenes}")
+    return n_scenes
+
+
+def load_planner_model(path: str, key: str = "model") -> GRPO:
+    """A GRPO zip of a planner head trained on rtw_drive's observations, loaded on the CPU.
+
+    Anything else is a one-line :class:`~sb3_rtw.experiments.config.ConfigError` naming ``key`` and what the file
+    holds: a file that is no model zip (or a truncated one), another algorithm's policy (an SB3 PPO zip), a model
+    trained on another environment's observations or actions.
+    """
+    from sb3_rtw.experiments.config import ConfigError
+
+    check_planner_zip(path, key)
+    try:
+        return GRPO.load(path, device="cpu")
+    except (ValueError, TypeError, KeyError, RuntimeError) as error:
+        raise ConfigError(key, f"{path!r} could not be loaded: {str(error).splitlines()[0] if str(error) else type(error).__name__}") from None
+
+
+def check_planner_zip(path: str, key: str = "model") -> dict[str, Any]:
+    """The ``data`` of a GRPO zip of a planner head for rtw_drive's observations and plans (see
+    :func:`load_planner_model` for what is refused, with a one-line ConfigError naming ``key``)."""
+    from rtw_drive.env import make_action_space, make_observation_space
+    from rtw_drive.observation import OBS_KINDS
+
+    from sb3_rtw.experiments.checkpoints import policy_name, read_model_zip, zip_planner
+    from sb3_rtw.experiments.config import ConfigError
+
+    data = read_model_zip(path, key)
+    if zip_planner(data) is None:
+        raise ConfigError(
+            key,
+            f"{path!r} holds a {policy_name(data)} model, not a GRPO planner (RunWalkPolicy, TokenPolicy, DiffusionPolicy); "
+            "evaluate another SB3 model of rtw_drive with rtw_drive.evaluate(model)",
+        )
+    space, action = data.get("observation_space"), data.get("action_space")
+    kinds = {kind: make_observation_space(kind) for kind in OBS_KINDS}
+    if not any(_same_space(space, expected) for expected in kinds.values()):
+        raise ConfigError(
+            key,
+            f"{path!r} was trained on observations {space}, not rtw_drive's "
+            f"(vector {kinds['vector'].shape}, bev {kinds['bev'].shape} or dict of both): a model of another environment?",
+        )
+    if getattr(action, "shape", None) is None or int(np.prod(action.shape)) != int(np.prod(make_action_space().shape)):
+        raise ConfigError(key, f"{path!r} plans actions {action}, not rtw_drive's plans {make_action_space().shape}")
+    return data
+
+
+def _same_space(space: Any, expected: Any) -> bool:
+    from gymnasium import spaces
+
+    if isinstance(expected, spaces.Dict):
+        return isinstance(space, spaces.Dict) and set(space.spaces) == set(expected.spaces) and all(
+            _same_space(space.spaces[k], v) for k, v in expected.spaces.items()
+        )
+    return isinstance(space, spaces.Box) and tuple(space.shape) == tuple(expected.shape)
+
+
 def evaluate_model(
     path: str, suite: str = "navtest", n_scenes: int | None = None, out: str | None = None, progress_bar: bool = False
 ) -> dict[str, dict[str, float]]:
-    """``sb3-rtw eval``: the NAVSIM-format table of a saved GRPO model on a suite (printed, optionally written)."""
-    if not os.path.exists(path):
-        raise FileNotFoundError(f"model: no such file {path!r}")
-    model = GRPO.load(path, device="cpu")
+    """``sb3-rtw eval``: the NAVSIM-format table of a saved GRPO model on a suite (printed, optionally written).
+
+    The arguments are checked before anything is built: a wrong suite or scene count, or a file that is not a GRPO
+    zip of an rtw_drive planner, is a one-line :class:`~sb3_rtw.experiments.config.ConfigError` (``sb3-rtw eval``
+    prints it and exits with status 2).
+    """
+    check_n_scenes(n_scenes, check_suite(suite))
+    model = load_planner_model(path)
     name = os.path.splitext(os.path.basename(path))[0]
     if progress_bar:
         print(f"evaluating {path} on {suite} ({n_scenes or 'all'} scenes; a scene's first scoring builds its caches)")

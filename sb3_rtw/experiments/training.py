@@ -26,6 +26,7 @@ from sb3_rtw.experiments.checkpoints import (
     graceful_interrupt,
     latest_checkpoint,
     no_traceback_on_interrupt,
+    read_model_zip,
     stage_summary,
 )
 from sb3_rtw.experiments.common import PLANNERS, clone_human_plans, default_policy_kwargs, train_subset_env, write_text
@@ -74,7 +75,9 @@ def train_recipe(
     :param config: the parsed YAML config (see ``configs/*.yaml`` and :data:`~sb3_rtw.experiments.config.TRAIN_SCHEMA`):
         ``planner``, ``seed``, ``out``, ``threads``, ``device``, ``checkpoint_every``, ``env`` (``n_envs``,
         ``scenes``: train seeds per epoch), ``sft`` (``scenes``, ``epochs``, ``batch_size``, ``learning_rate``; omit
-        to skip SFT), ``init`` (a model zip to start from instead), ``recipe`` (``name`` and the recipe function's
+        to skip SFT), ``init`` (instead of ``sft``: a GRPO zip of the same planner whose policy weights start a fresh
+        schedule at timestep 0, with a fresh optimizer, and are the first stage's KL reference; its network is the
+        zip's, ``policy_kwargs`` may override e.g. the optimizer; ``--resume`` is what continues a run), ``recipe`` (``name`` and the recipe function's
         keyword arguments), ``grpo`` (GRPO keyword arguments), ``policy_kwargs``, ``eval`` (``suite``,
         ``n_scenes``; omit to skip)
     :param recipe: recipe name, overriding ``config["recipe"]["name"]``
@@ -106,20 +109,35 @@ def resume_config(folder: str) -> dict[str, Any]:
 def _build_model(config: Mapping[str, Any], venv: Any, out: str) -> GRPO:
     planner, seed = config["planner"], int(config["seed"])
     grpo_kwargs = dict(config.get("grpo") or {})
+    init = config.get("init")
+    # with init, the network is the init model's (its policy_kwargs, which the config's may override, e.g. the optimizer)
+    base_kwargs = dict(read_model_zip(init, "init").get("policy_kwargs") or {}) if init else default_policy_kwargs(planner)
     try:
-        if config.get("init"):
-            return GRPO.load(
-                config["init"], env=venv, seed=seed, device=config["device"], tensorboard_log=os.path.join(out, "tb"),
-                **grpo_kwargs,
-            )  # fmt: skip
-        policy_kwargs = {**default_policy_kwargs(planner), **dict(config.get("policy_kwargs") or {})}
-        return GRPO(
-            PLANNERS[planner], venv, policy_kwargs=policy_kwargs, tensorboard_log=os.path.join(out, "tb"), seed=seed,
-            device=config["device"], **grpo_kwargs,
+        model = GRPO(
+            PLANNERS[planner], venv, policy_kwargs={**base_kwargs, **dict(config.get("policy_kwargs") or {})},
+            tensorboard_log=os.path.join(out, "tb"), seed=seed, device=config["device"], **grpo_kwargs,
         )  # fmt: skip
     except (ValueError, TypeError) as error:  # GRPO's and the policy's own checks of the config's values
         key = "policy_kwargs" if "policy" in str(error).lower() and "grpo" not in str(error).lower() else "grpo"
         raise ConfigError(key, str(error).splitlines()[0]) from None
+    if init:
+        _start_from(model, init)
+    return model
+
+
+def _start_from(model: GRPO, init: str) -> None:
+    """``init``: the policy weights of the zip ``init`` in a fresh model (timestep 0, a fresh optimizer, no schedule
+    state), those weights being the KL reference of the first stage. Only ``--resume`` continues a schedule."""
+    from stable_baselines3.common.save_util import load_from_zip_file
+
+    _, params, _ = load_from_zip_file(init, device=model.device, load_data=False)
+    try:
+        model.policy.load_state_dict(params["policy"])
+    except (KeyError, RuntimeError) as error:
+        first = str(error).splitlines()[0] if str(error) else "no policy weights"
+        raise ConfigError("init", f"{init!r}: its policy weights do not fit this config's policy_kwargs ({first})") from None
+    if model.ref_policy is not None:
+        model.reanchor_reference()
 
 
 def _train(config: dict[str, Any], progress_bar: bool, verbose: int, resume: bool) -> dict[str, Any]:
@@ -145,7 +163,11 @@ def _train(config: dict[str, Any], progress_bar: bool, verbose: int, resume: boo
     else:
         model = _build_model(config, venv, out)
         _write_config(os.path.join(out, RUN_CONFIG), config)
-        if config.get("sft") and not config.get("init"):
+        if verbose and not config.get("init") and not config.get("sft"):
+            print("no sft section and no init: GRPO starts from a randomly initialised policy", flush=True)
+        if config.get("init") and verbose:
+            print(f"init: the policy weights of {config['init']} (the KL reference), a fresh schedule", flush=True)
+        if config.get("sft"):
             sft = dict(config["sft"])
             demo_seeds = train_seeds[: int(sft.pop("scenes", len(train_seeds)))]
             with no_traceback_on_interrupt(f"SFT (nothing saved; sb3-rtw train --resume {out} runs it again)"):

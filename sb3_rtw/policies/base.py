@@ -108,6 +108,61 @@ class PlannerPolicy(BasePolicy):
             normalize_images=normalize_images,
         )
 
+    @classmethod
+    def load(cls, path: str, device: th.device | str = "auto") -> PlannerPolicy:
+        """Load a policy saved with ``policy.save(path)`` (SB3's ``BasePolicy.load``).
+
+        A file of another planner head, or a whole model zip, is a ``ValueError`` naming what the file holds and
+        what loads it (instead of a ``TypeError`` about a constructor argument).
+
+        :param path: the file written by ``save``
+        :param device: the device to load the policy on
+        """
+        import inspect
+        import zipfile
+
+        from stable_baselines3.common.utils import get_device
+
+        if zipfile.is_zipfile(path):
+            with zipfile.ZipFile(path) as archive:
+                names = set(archive.namelist())
+            if {"data", "policy.pth"} <= names:
+                raise ValueError(
+                    f"{path!r} is a model zip (GRPO.save), not a policy file: load it with GRPO.load(path); "
+                    "its policy is GRPO.load(path).policy"
+                )
+        device = get_device(device)
+        saved = th.load(path, map_location=device, weights_only=False)  # gymnasium spaces need full unpickling
+        data = saved.get("data") if isinstance(saved, dict) else None
+        if not isinstance(data, dict) or "state_dict" not in saved:
+            raise ValueError(f"{path!r} is not a policy file saved by {cls.__name__}.save (no 'data' and 'state_dict')")
+        from sb3_rtw.policies import DiffusionTrajectoryPolicy, RunWalkPolicy, TokenTrajectoryPolicy
+
+        heads = {
+            RunWalkPolicy: ("Gaussian", "RunWalkPolicy"),
+            TokenTrajectoryPolicy: ("token", "TokenPolicy"),
+            DiffusionTrajectoryPolicy: ("diffusion", "DiffusionPolicy"),
+        }
+        own = next((head for head in heads if issubclass(cls, head)), cls)
+
+        def takes(head: type) -> bool:
+            return set(data) <= set(inspect.signature(head.__init__).parameters)
+
+        if not takes(own):
+            holds = next((head for head in heads if head is not own and takes(head)), None)
+            if holds is not None:
+                kind, alias = heads[holds]
+                raise ValueError(
+                    f"{path!r} holds the {kind} head ({holds.__name__}, GRPO's {alias!r}): load it with "
+                    f"{holds.__name__}.load(path), not {cls.__name__}.load"
+                )
+            unknown = sorted(set(data) - set(inspect.signature(own.__init__).parameters))
+            raise ValueError(f"{path!r} was not saved by {cls.__name__}: it holds arguments {cls.__name__} does not take, {unknown}")
+        model = cls(**data)
+        model.load_state_dict(saved["state_dict"])
+        model.to(device)
+        return model
+
     @staticmethod
     def _actor_net_arch(net_arch: list[int] | dict[str, list[int]] | None) -> list[int] | None:
         """Accept a PPO-style ``dict(pi=[...], vf=[...])`` for drop-in use: GRPO has no critic, only ``pi`` is used."""
