@@ -14,7 +14,9 @@ sft:                         # behaviour cloning of the human plans (5 % held ou
   epochs: 30
   batch_size: 256
   learning_rate: 1.0e-3      # decays to 0 over the last 30 % of the steps
-# init: runs/demo/sft.zip    # start from a saved checkpoint instead of SFT (its policy becomes the KL reference)
+# init: runs/demo/sft.zip    # instead of the sft section (remove it): a fresh schedule from this GRPO zip's policy
+#                            # weights, which are the first stage's KL reference; its planner must be `planner` and
+#                            # policy_kwargs must fit its network; `sb3-rtw train --resume DIR` continues a run
 recipe:                      # keyword arguments of sb3_rtw.recipes.run_then_walk
   name: run_then_walk
   run_epochs: 3

@@ -49,7 +49,9 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--rl-scenes", type=int, default=None, help="override the train scenes per stage epoch")
     demo.add_argument("--walk-delta", type=float, default=None, help="override the Walk endpoint step in metres (10)")
     demo.add_argument(
-        "--threads", type=int, default=None,
+        "--threads",
+        type=int,
+        default=None,
         help="torch threads (default 1: the table is then the same on this machine; another CPU may differ a little)",
     )
     demo.add_argument(

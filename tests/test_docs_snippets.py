@@ -4,10 +4,10 @@ Discovered when the tests are collected: one test per markdown file for its Pyth
 
 **Python blocks** (```` ```python ````): the blocks of one file run in order in one namespace (a later block may use
 what an earlier one defined), in a fresh interpreter per file (a snippet that works only because something else
-imported a module first fails here, as it would for a reader), in a temporary folder that links the repository's top-level entries (so that
-``configs/...`` or ``tests/data/...`` resolve and outputs such as ``runs/`` land in the temporary folder). An HTML
-comment right before a block (invisible on GitHub) adapts it for the test, the block's text staying what a reader
-runs:
+imported a module first fails here, as it would for a reader), in a temporary folder that links the repository's
+top-level entries (so that ``configs/...`` or ``tests/data/...`` resolve and outputs such as ``runs/`` land in the
+temporary folder). An HTML comment right before a block (invisible on GitHub) adapts it for the test, the block's
+text staying what a reader runs:
 
 - ``<!-- doc-test: replace {"model.learn(100_000": "model.learn(2_000"} -->``: exact substitutions (JSON), each
   of which must occur in the block (so that they cannot rot): smaller budgets;

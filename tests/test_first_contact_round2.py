@@ -89,7 +89,9 @@ def test_init_starts_a_fresh_schedule_from_the_weights_which_are_the_kl_referenc
     init = first / "walk_end.zip"  # a finished schedule; its KL reference (the Run checkpoint) differs from its policy
     start = GRPO.load(str(init), device="cpu")
     assert start.schedule_state["done"]
-    assert any(not np.array_equal(a, b) for a, b in zip(_state(start.policy).values(), _state(start.ref_policy).values()))
+    assert any(
+        not np.array_equal(a, b) for a, b in zip(_state(start.policy).values(), _state(start.ref_policy).values(), strict=True)
+    )
 
     second = tmp_path / "second"
     config = {**{k: v for k, v in TINY.items() if k != "policy_kwargs"}, "init": str(init), "out": str(second)}
@@ -168,12 +170,12 @@ def test_eval_mistakes_are_one_line_exit_2(zips, capsys, args, says):
 
 
 def test_train_device_typo_and_recipes_scene_count_are_checked_before_any_work(tmp_path, capsys):
-    path = _write(tmp_path / "tiny.yaml", TINY)
-    assert main(["train", "--recipe", "run_then_walk", "--config", path, "--device", "cdua", "--out", str(tmp_path / "o")]) == 2
+    train = ["train", "--recipe", "run_then_walk", "--config"]
+    assert main([*train, _write(tmp_path / "tiny.yaml", TINY), "--device", "cdua", "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err.strip()
     assert "--device: must be auto or a torch device" in err and "did you mean 'cuda'?" in err
     assert not (tmp_path / "o").exists()
-    assert main(["train", "--recipe", "run_then_walk", "--config", _write(tmp_path / "d.yaml", {**TINY, "device": "cdua"})]) == 2
+    assert main([*train, _write(tmp_path / "d.yaml", {**TINY, "device": "cdua"})]) == 2
     assert "device: must be auto or a torch device" in capsys.readouterr().err
     out = tmp_path / "recipes"
     assert main(["recipes", "--quick", "--seeds", "0", "--n-scenes", "0", "--out", str(out), "--no-progress-bar"]) == 2
@@ -229,10 +231,11 @@ def test_loading_another_heads_policy_file_names_the_head_and_the_class(tmp_path
             if cls is saved:
                 assert type(cls.load(path)) is cls
                 continue
-            with pytest.raises(ValueError, match=f"holds the {kind} head \\({saved.__name__}.*load it with {saved.__name__}.load"):
+            says = f"holds the {kind} head \\({saved.__name__}.*load it with {saved.__name__}.load"
+            with pytest.raises(ValueError, match=says):
                 cls.load(path)
     _rtw_zip(tmp_path / "model.zip")
-    with pytest.raises(ValueError, match="is a model zip .*GRPO.load"):
+    with pytest.raises(ValueError, match=r"is a model zip .*GRPO\.load"):
         RunWalkPolicy.load(str(tmp_path / "model.zip"))
 
 

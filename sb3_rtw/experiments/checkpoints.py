@@ -160,7 +160,9 @@ def read_model_zip(path: str, key: str = "model") -> dict[str, Any]:
             text = archive.read("data").decode()
     except (zipfile.BadZipFile, zlib.error, EOFError, UnicodeDecodeError, OSError) as error:
         reason = "not a zip file" if isinstance(error, zipfile.BadZipFile) else f"unreadable ({error})"
-        raise ConfigError(key, f"{path!r} is not a model saved by GRPO.save ({reason}; truncated or another format?)") from None
+        raise ConfigError(
+            key, f"{path!r} is not a model saved by GRPO.save ({reason}; truncated or another format?)"
+        ) from None
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")

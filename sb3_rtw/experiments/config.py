@@ -353,7 +353,6 @@ def validate_train_config(
         raise ConfigError(
             "recipe.name", f"must be one of {', '.join(repr(r) for r in _recipes())}, got {section['name']!r}", source
         )
-    _refuse_empty(config, source)
     name = recipe or (section.get("name") if isinstance(section, Mapping) else None)
     if name is None:
         raise ConfigError("recipe.name", f"give --recipe NAME or recipe.name, one of {', '.join(_recipes())}", source)
@@ -362,6 +361,7 @@ def validate_train_config(
         checked = _with_hints(TRAIN_SCHEMA).check("", dict(config), context) or {}
     except ConfigError as error:
         raise ConfigError(error.key, error.message, source) from None
+    _refuse_empty(config, source)  # after the schema: a misspelt key is named as such
     checked["recipe"] = {**(checked.get("recipe") or {}), "name": name}
     if check_values:
         _check_values(checked, source)
@@ -407,7 +407,9 @@ def _check_values(config: Mapping[str, Any], source: str | None) -> None:
         if not os.path.exists(init):
             raise ConfigError("init", f"no such file {init!r}", source)
         if config.get("sft"):
-            raise ConfigError("init", "starts from a saved model instead of SFT: give init or the sft section, not both", source)
+            raise ConfigError(
+                "init", "starts from a saved model instead of SFT: give init or the sft section, not both", source
+            )
         from sb3_rtw.experiments.checkpoints import policy_name, zip_planner
         from sb3_rtw.experiments.evaluation import check_planner_zip
 

@@ -118,7 +118,9 @@ def check_n_scenes(n_scenes: int | None, suite: str, key: str = "--n-scenes") ->
 
     size = int(rtw_drive.SUITES[check_suite(suite)])
     if n_scenes is not None and not 1 <= int(n_scenes) <= size:
-        raise ConfigError(key, f"must be a number of scenes in [1, {size}] ({suite} has {size}; omit it for all), got {n_scenes}")
+        raise ConfigError(
+            key, f"must be a number of scenes in [1, {size}] ({suite} has {size}; omit it for all), got {n_scenes}"
+        )
     return n_scenes
 
 
@@ -135,7 +137,9 @@ def load_planner_model(path: str, key: str = "model") -> GRPO:
     try:
         return GRPO.load(path, device="cpu")
     except (ValueError, TypeError, KeyError, RuntimeError) as error:
-        raise ConfigError(key, f"{path!r} could not be loaded: {str(error).splitlines()[0] if str(error) else type(error).__name__}") from None
+        raise ConfigError(
+            key, f"{path!r} could not be loaded: {str(error).splitlines()[0] if str(error) else type(error).__name__}"
+        ) from None
 
 
 def check_planner_zip(path: str, key: str = "model") -> dict[str, Any]:
@@ -171,8 +175,10 @@ def _same_space(space: Any, expected: Any) -> bool:
     from gymnasium import spaces
 
     if isinstance(expected, spaces.Dict):
-        return isinstance(space, spaces.Dict) and set(space.spaces) == set(expected.spaces) and all(
-            _same_space(space.spaces[k], v) for k, v in expected.spaces.items()
+        return (
+            isinstance(space, spaces.Dict)
+            and set(space.spaces) == set(expected.spaces)
+            and all(_same_space(space.spaces[k], v) for k, v in expected.spaces.items())
         )
     return isinstance(space, spaces.Box) and tuple(space.shape) == tuple(expected.shape)
 

@@ -77,7 +77,8 @@ def train_recipe(
         ``scenes``: train seeds per epoch), ``sft`` (``scenes``, ``epochs``, ``batch_size``, ``learning_rate``; omit
         to skip SFT), ``init`` (instead of ``sft``: a GRPO zip of the same planner whose policy weights start a fresh
         schedule at timestep 0, with a fresh optimizer, and are the first stage's KL reference; its network is the
-        zip's, ``policy_kwargs`` may override e.g. the optimizer; ``--resume`` is what continues a run), ``recipe`` (``name`` and the recipe function's
+        zip's, ``policy_kwargs`` may override e.g. the optimizer; ``--resume`` is what continues a run), ``recipe``
+        (``name`` and the recipe function's
         keyword arguments), ``grpo`` (GRPO keyword arguments), ``policy_kwargs``, ``eval`` (``suite``,
         ``n_scenes``; omit to skip)
     :param recipe: recipe name, overriding ``config["recipe"]["name"]``

@@ -157,7 +157,9 @@ class PlannerPolicy(BasePolicy):
                     f"{holds.__name__}.load(path), not {cls.__name__}.load"
                 )
             unknown = sorted(set(data) - set(inspect.signature(own.__init__).parameters))
-            raise ValueError(f"{path!r} was not saved by {cls.__name__}: it holds arguments {cls.__name__} does not take, {unknown}")
+            raise ValueError(
+                f"{path!r} was not saved by {cls.__name__}: it holds arguments {cls.__name__} does not take, {unknown}"
+            )
         model = cls(**data)
         model.load_state_dict(saved["state_dict"])
         model.to(device)
