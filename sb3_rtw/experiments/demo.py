@@ -146,7 +146,7 @@ class DemoConfig:
 
     @classmethod
     def quick(cls, **overrides: Any) -> DemoConfig:
-        """The ``--quick`` budget (QUICK_WALL on 2 cores), a smoke test: every step runs, on tiny subsets."""
+        """The ``--quick`` budget, a smoke test (about 30 s of CPU): every step runs, on tiny subsets."""
         values: dict[str, Any] = dict(
             smoke_test=True,
             n_envs=16,
@@ -520,7 +520,7 @@ def verdict(rows: Mapping[str, Mapping[str, float]], config: DemoConfig) -> str:
     of the size of the demo's effect), so the line states the measured PDMS and differences and points to ``sb3-rtw
     recipes`` (seeds and paired intervals); under ``--quick`` it says that the budget is a smoke test.
     """
-    walk, run_pdms, sft = (float(rows[name]["pdms"]) for name in ("Walk", "Run", "SFT"))
+    walk, run_pdms, sft = (round(float(rows[name]["pdms"]), 1) + 0.0 for name in ("Walk", "Run", "SFT"))  # no "-0.0"
     line = (
         f"navtest PDMS, seed {config.seed}: SFT {sft:.1f}, Run {run_pdms:.1f}, Walk {walk:.1f} "
         f"(Walk - Run {walk - run_pdms:+.1f}, Walk - SFT {walk - sft:+.1f})"
