@@ -40,7 +40,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, metavar="{demo,train,recipes,eval}")
 
     demo = sub.add_parser("demo", help="SFT -> Run -> Walk on rtw_drive, with the navtest table and figures")
-    demo.add_argument("--quick", action="store_true", help="a smoke test (about 30 s of CPU): every step runs, on small subsets")
+    demo.add_argument("--quick", action="store_true", help="a smoke test (about 30 s of CPU): every step runs, tiny subsets")
     demo.add_argument("--planner", choices=sorted(PLANNERS), default="gaussian", help="planner head (default: gaussian)")
     demo.add_argument("--out", default="runs/demo", help="output folder (default: runs/demo)")
     demo.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")

@@ -129,6 +129,7 @@ def test_ctrl_c_in_train_saves_a_checkpoint_and_resume_continues_the_schedule(tm
     assert any(line.startswith("[checkpoint]") for line in lines), "".join(lines) + stderr
     assert proc.returncode == 130, stderr[-3000:]
     assert "Traceback" not in stderr, stderr[-3000:]
+    assert len(stderr.strip().splitlines()) == 1, stderr  # one line, as README says (issue 23)
     message = stderr.strip().splitlines()[-1]
     assert message.startswith("sb3-rtw train: interrupted at timestep") and f"--resume {out}" in message, message
     assert (out / "checkpoint.zip").is_file() and not (out / "walk_end.zip").exists()
