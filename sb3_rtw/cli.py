@@ -40,7 +40,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, metavar="{demo,train,recipes,eval}")
 
     demo = sub.add_parser("demo", help="SFT -> Run -> Walk on rtw_drive, with the navtest table and figures")
-    demo.add_argument("--quick", action="store_true", help="tiny budget (about 2 minutes): every step runs on small subsets")
+    demo.add_argument("--quick", action="store_true", help="a smoke test (about 30 s of CPU): every step runs, tiny subsets")
     demo.add_argument("--planner", choices=sorted(PLANNERS), default="gaussian", help="planner head (default: gaussian)")
     demo.add_argument("--out", default="runs/demo", help="output folder (default: runs/demo)")
     demo.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")
@@ -49,7 +49,10 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--rl-scenes", type=int, default=None, help="override the train scenes per stage epoch")
     demo.add_argument("--walk-delta", type=float, default=None, help="override the Walk endpoint step in metres (10)")
     demo.add_argument(
-        "--threads", type=int, default=None, help="torch threads (default 1: the table is then the same on any machine)"
+        "--threads",
+        type=int,
+        default=None,
+        help="torch threads (default 1: the table is then the same on this machine; another CPU may differ a little)",
     )
     demo.add_argument(
         "--checkpoint-every",
@@ -146,7 +149,11 @@ def recipes_config(args: argparse.Namespace) -> Any:
         overrides["ppo"] = False
     if args.quick:
         overrides.setdefault("out", "runs/recipes_quick")
-    return _checked_options(RecipesConfig.quick if args.quick else RecipesConfig, overrides)
+    config = _checked_options(RecipesConfig.quick if args.quick else RecipesConfig, overrides)
+    from sb3_rtw.experiments.evaluation import check_n_scenes
+
+    check_n_scenes(config.n_scenes, config.suite)  # before any SFT runs (the tables are made at the end)
+    return config
 
 
 def _checked_options(make: Callable[..., Any], overrides: dict[str, Any]) -> Any:
@@ -223,6 +230,10 @@ def _train(args: argparse.Namespace) -> Any:
         config, source = resume_config(args.resume), os.path.join(args.resume, "config.yaml")
     else:
         config, source = load_train_config(args.config, recipe=args.recipe), args.config
+    if args.device is not None:
+        from sb3_rtw.experiments.config import check_device
+
+        check_device(args.device, "--device")
     for name in ("out", "seed", "threads", "device", "checkpoint_every", "scenes"):
         if getattr(args, name) is not None:
             if args.resume and name in ("out", "seed", "scenes"):
