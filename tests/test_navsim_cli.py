@@ -36,9 +36,11 @@ def _run(args: list[str], tmp_path: Path, timeout: int, status: int = 0) -> subp
 
 
 def test_config_key_scenes_is_checked():
-    assert validate_train_config({"scenes": "x/metadata.csv", "recipe": {"name": "only_run"}})["scenes"] == "x/metadata.csv"
+    # (a config must also say what to train: one that sets only scenes and a recipe name is refused as empty)
+    config = {"scenes": "x/metadata.csv", "recipe": {"name": "only_run"}, "sft": {"epochs": 1}}
+    assert validate_train_config(config)["scenes"] == "x/metadata.csv"
     with pytest.raises(ConfigError, match=r"scenes: "):
-        validate_train_config({"scenes": 3, "recipe": {"name": "only_run"}})
+        validate_train_config({**config, "scenes": 3})
 
 
 @pytest.mark.slow
