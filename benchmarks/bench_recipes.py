@@ -20,7 +20,7 @@ import sys
 import time
 
 from sb3_rtw import cli
-from sb3_rtw.experiments import recipes as rc
+from sb3_rtw.experiments import recipe_table as rc
 
 
 def main(argv: list[str] | None = None) -> None:

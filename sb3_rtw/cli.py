@@ -7,7 +7,7 @@
     :func:`sb3_rtw.experiments.training.train_recipe`), checked against its schema before anything runs.
 ``sb3-rtw recipes [--quick] [--planner ...] [--seeds 0 1 2 3 4] [--epochs 5] [--baseline-epochs 10] ...``
     Every recipe from one SFT checkpoint per seed at the same budget, with a PPO row: recipes.md, recipes.json,
-    recipes.png (:func:`sb3_rtw.experiments.recipes.run_recipes`).
+    recipes.png (:func:`sb3_rtw.experiments.recipe_table.run_recipes`).
 ``sb3-rtw eval MODEL.zip --suite navtest``
     The NAVSIM-format table of a saved model (:func:`sb3_rtw.experiments.evaluation.evaluate_model`).
 
@@ -98,7 +98,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _add_recipes_parser(sub: Any, planners: Any) -> None:
-    """``sb3-rtw recipes``: the options of :class:`sb3_rtw.experiments.recipes.RecipesConfig` (None: its default)."""
+    """``sb3-rtw recipes``: the options of :class:`sb3_rtw.experiments.recipe_table.RecipesConfig` (None: its default)."""
     rec = sub.add_parser("recipes", help="every recipe from one SFT per seed at the same budget, with PPO: the paper's table")
     rec.add_argument("--quick", action="store_true", help="tiny budget (under 5 minutes on 2 cores), 2 seeds")
     rec.add_argument("--planner", choices=sorted(planners), default=None, help="planner head (default: gaussian)")
@@ -109,12 +109,22 @@ def _add_recipes_parser(sub: Any, planners: Any) -> None:
     rec.add_argument("--n-scenes", type=int, default=None, help="first N scenes of the suite in the tables (default: all)")
     rec.add_argument("--walk-reward", choices=("dac", "dac_nc", "dac_nc_ttc", "released"), default=None,
                      help="Walk safety terms (default dac_nc, the paper's; released: the release's TTC gate)")  # fmt: skip
-    rec.add_argument("--delta", type=float, default=None, help="Walk endpoint step in metres (default 10)")
+    rec.add_argument("--delta", "--walk-delta", type=float, nargs="+", default=None, dest="delta",
+                     help="Walk endpoint step in metres (default 10); several values: one table each (a sweep)")  # fmt: skip
     rec.add_argument("--eta", type=float, default=None, help="Walk endpoint decrement per step (default 0.2)")
     rec.add_argument("--beta", type=float, default=None, help="KL weight of every stage (default 1e-3, the release's)")
     rec.add_argument("--no-reanchor", action="store_true", help="keep the SFT policy as KL reference in every stage")
     rec.add_argument("--no-ppo", action="store_true", help="leave out the PPO row")
-    rec.add_argument("--learning-rate", type=float, default=None, help="GRPO learning rate of every stage")
+    rec.add_argument("--learning-rate", type=float, nargs="+", default=None,
+                     help="GRPO learning rate of every stage; several values: one table each (the regime study)")  # fmt: skip
+    rec.add_argument("--protocol", choices=("equal", "paper"), default=None,
+                     help="equal: every recipe --epochs (default); paper: the paper's budgets (Only Run 3, RtW 3 + 2, "
+                     "other baselines 10, scaled by --epochs / 5)")  # fmt: skip
+    rec.add_argument("--run-stop", choices=("fixed", "plateau"), default=None,
+                     help="plateau: Run-then-Walk's Run also stops once EP stops improving (the paper's rule)")  # fmt: skip
+    rec.add_argument("--walk-and-run", choices=("alternate", "mixed", "both"), default=None,
+                     help="Walk-and-Run reading: alternating Run / Walk epochs (default), the mixed reward "
+                     "(≈ Only Run by construction) or both rows")  # fmt: skip
     rec.add_argument("--threads", type=int, default=None, help="torch threads per trial (default 1)")
     rec.add_argument("--workers", type=int, default=1, help="trials run in parallel processes (default 1)")
     rec.add_argument("--ray", nargs="?", const="", default=None, metavar="ADDRESS",
@@ -126,14 +136,17 @@ def _add_recipes_parser(sub: Any, planners: Any) -> None:
 
 
 def recipes_config(args: argparse.Namespace) -> Any:
-    """The :class:`~sb3_rtw.experiments.recipes.RecipesConfig` of parsed ``sb3-rtw recipes`` options."""
-    from sb3_rtw.experiments.recipes import RecipesConfig
+    """The :class:`~sb3_rtw.experiments.recipe_table.RecipesConfig` of parsed ``sb3-rtw recipes`` options."""
+    from sb3_rtw.experiments.recipe_table import RecipesConfig
 
     overrides: dict[str, Any] = {}
-    names = ("planner", "epochs", "baseline_epochs", "suite", "n_scenes", "walk_reward", "delta", "eta", "beta")
-    for name in (*names, "learning_rate", "threads", "out"):
+    names = ("planner", "epochs", "baseline_epochs", "suite", "n_scenes", "walk_reward", "eta", "beta")
+    for name in (*names, "protocol", "run_stop", "walk_and_run", "threads", "out"):
         if getattr(args, name) is not None:
             overrides[name] = getattr(args, name)
+    for name in ("delta", "learning_rate"):  # a sweep's first value; recipes_sweep gives all of them
+        if getattr(args, name) is not None:
+            overrides[name] = getattr(args, name)[0]
     if args.seeds is not None:
         overrides["seeds"] = tuple(args.seeds)
     if args.no_reanchor:
@@ -145,6 +158,16 @@ def recipes_config(args: argparse.Namespace) -> Any:
     return _checked_options(RecipesConfig.quick if args.quick else RecipesConfig, overrides)
 
 
+def recipes_sweep(args: argparse.Namespace) -> tuple[str, list[float]] | None:
+    """The swept option and its values when ``--learning-rate`` or ``--delta`` has several values, else None."""
+    swept = [(name, list(getattr(args, name))) for name in ("learning_rate", "delta") if len(getattr(args, name) or ()) > 1]
+    if len(swept) > 1:
+        raise ConfigError("--learning-rate", "and --delta cannot both have several values (one sweep at a time)")
+    if swept and len(set(swept[0][1])) != len(swept[0][1]):
+        raise ConfigError(f"--{swept[0][0].replace('_', '-')}", f"the values of a sweep must be distinct, got {swept[0][1]}")
+    return swept[0] if swept else None
+
+
 def _checked_options(make: Callable[..., Any], overrides: dict[str, Any]) -> Any:
     """``make(**overrides)`` (a config class), its ``ValueError`` turned into the one-line usage error."""
     try:
@@ -154,9 +177,13 @@ def _checked_options(make: Callable[..., Any], overrides: dict[str, Any]) -> Any
 
 
 def _recipes(args: argparse.Namespace) -> Any:
-    from sb3_rtw.experiments.recipes import run_recipes
+    from sb3_rtw.experiments.recipe_table import run_recipes, run_sweep
 
     config = recipes_config(args)
+    sweep = recipes_sweep(args)
+    for name, values in [sweep] if sweep else []:
+        for value in values:
+            _checked_options(type(config), {**config.to_dict(), "seeds": config.seeds, name: value})
     if args.workers < 1:
         raise ConfigError("--workers", f"must be a positive integer, got {args.workers}")
     executor: Any = contextlib.nullcontext(None)  # the trials in this process
@@ -172,6 +199,8 @@ def _recipes(args: argparse.Namespace) -> Any:
 
         executor = ProcessPoolExecutor(args.workers, mp_context=multiprocessing.get_context("spawn"))
     with executor as running:
+        if sweep:
+            return run_sweep(config, *sweep, executor=running, progress_bar=not args.no_progress_bar)
         return run_recipes(config, executor=running, progress_bar=not args.no_progress_bar)
 
 

@@ -287,6 +287,58 @@ def walk_and_run(
     ]
 
 
+def walk_and_run_alternating(
+    epochs: float = 5,
+    period: float = 1.0,
+    delta: float = 10.0,
+    eta: float = 0.2,
+    walk_reward: str = "walk",
+    learning_rate: float | None = None,
+    beta: float | None = None,
+    lr_schedule: str = "constant",
+    run_first: bool = True,
+) -> list[Stage]:
+    """Walk-and-Run as one training run whose reward alternates: Run and Walk stages of ``period`` epochs in turn.
+
+    Both objectives train the planner throughout, but each rollout is scored by one of them, so each reward gets
+    its own group-normalised advantage (a mixed reward instead is dominated by whichever part varies more within a
+    group; :func:`walk_and_run` is our other reading). Unlike Run-then-Walk it keeps one KL reference (the starting
+    checkpoint: no re-anchoring) and one optimizer, as a single-stage run does. With ``epochs=5`` and ``period=1``
+    the stages are Run, Walk, Run, Walk, Run: Run-then-Walk's 3 + 2 epochs, interleaved.
+
+    :param epochs: the total length in epochs (the last stage is shortened to fit)
+    :param period: the length of each stage in epochs
+    :param delta: Walk endpoint step in metres
+    :param eta: Walk endpoint decrement per step
+    :param walk_reward: ``"walk"`` or an ablation preset of :data:`sb3_rtw.rewards.WALK_PRESETS`
+    :param learning_rate: learning rate of every stage (None: the model's)
+    :param beta: KL weight of every stage (None: the model's)
+    :param lr_schedule: ``"constant"`` or ``"cosine"`` (within each stage)
+    :param run_first: start with Run (else with Walk)
+    :return: stages ``run_1``, ``walk_1``, ``run_2``, ...
+    """
+    for name, value in (("epochs", epochs), ("period", period)):
+        if not (isinstance(value, (int, float)) and value > 0 and value != float("inf")):
+            raise ValueError(f"{name} must be a positive number, got {value!r}")
+    stages: list[Stage] = []
+    left, count = float(epochs), {"run": 0, "walk": 0}
+    while left > 1e-9:
+        length = min(float(period), left)
+        kind = ("run", "walk")[(len(stages) + (0 if run_first else 1)) % 2]
+        count[kind] += 1
+        name = f"{kind}_{count[kind]}"
+        if kind == "run":
+            stages.append(
+                Stage(
+                    name, "run", epochs=length, learning_rate=learning_rate, lr_schedule=lr_schedule, beta=beta, reanchor=False
+                )
+            )
+        else:
+            stages.append(_walk_stage(name, walk_reward, length, learning_rate, beta, lr_schedule, delta, eta, reanchor=False))
+        left -= length
+    return stages
+
+
 def release_grpo_kwargs(learning_rate: float = 1e-6, weight_decay: float = 1e-2) -> dict[str, Any]:
     """The GRPO keyword arguments of the paper's released training (AutoDrive-P3 with Run-then-Walk, EasyR1).
 
@@ -354,5 +406,6 @@ __all__ = [
     "release_grpo_kwargs",
     "run_then_walk",
     "walk_and_run",
+    "walk_and_run_alternating",
     "walk_then_run",
 ]

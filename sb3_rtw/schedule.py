@@ -34,6 +34,8 @@ What the callback does:
 - **Logging.** ``schedule/stage`` (index), ``schedule/safe_support`` (share of groups with at least one sample
   passing the Walk gate; Walk learns nothing from a group where no sample passes it, so a warning is issued
   when it is low at the switch into a Walk stage) and each switch as TensorBoard text ``schedule/transition``.
+  Per rollout ``rollout/walk_endpoint_active``, ``rollout/walk_endpoint_varies`` and ``rollout/walk_gate_varies``
+  (:mod:`sb3_rtw.walk_terms`); a warning once per stage whose endpoint term was constant in every group throughout.
 - **Resuming.** The schedule's state lives in ``model.schedule_state``, which GRPO saves in its zip. A callback
   on a model loaded from a mid-Walk checkpoint resumes in Walk without re-anchoring (the zip's reference
   policy is the Run anchor); one loaded from ``run_end.zip`` switches to Walk and anchors it to that policy.
@@ -68,6 +70,7 @@ from sb3_rtw.stages import (
     schedule_timesteps,
     stage_updates,
 )
+from sb3_rtw.walk_terms import WalkTermMonitor
 from sb3_rtw.wrappers import StageRewardWrapper, VecStageRewardWrapper, find_vec_stage_wrapper
 
 _EPS = EPOCH_TOLERANCE
@@ -142,6 +145,8 @@ class StageScheduleCallback(BaseCallback):
         self._support_check_pending = False
         self._lr_schedule: StageLRSchedule | None = None
         self._base_lr_schedule: Any = None
+        #: Walk's endpoint and gate activity per rollout (``rollout/walk_*``), a warning when R_end is dead
+        self.walk_terms = WalkTermMonitor(self.stages)
 
     # ------------------------------------------------------------------------------------------- public state
 
@@ -562,6 +567,7 @@ class StageScheduleCallback(BaseCallback):
 
     def _on_rollout_end(self) -> None:
         self._process_group_metrics()  # into the bucket of the epoch this rollout started in
+        self.walk_terms.on_rollout_end(self.stage_index, getattr(self.model, "last_group_metrics", None), self.logger)
         self._account()
         self.logger.record("schedule/stage", self.stage_index)
         self.logger.record("schedule/stage_progress", self._stage_progress())
@@ -569,6 +575,7 @@ class StageScheduleCallback(BaseCallback):
     def _on_training_end(self) -> None:
         self._process_group_metrics()
         self._account()
+        self.walk_terms.finish()
         if not self.state["done"] and self._stage_complete():
             self.state["done"] = self.stage_index + 1 == len(self.stages)
             self._end_stage()

@@ -262,7 +262,7 @@ def test_cli_recipes_on_ray_matches_the_sequential_run(local_ray, tmp_path, monk
     import torch as th
 
     from sb3_rtw import cli
-    from sb3_rtw.experiments import recipes as rc
+    from sb3_rtw.experiments import recipe_table as rc
     from sb3_rtw.grpo import GRPO
 
     monkeypatch.setattr(rc.RecipesConfig, "quick", classmethod(lambda cls, **o: cls(**{**TINY_RECIPES, **o})))

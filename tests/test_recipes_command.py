@@ -1,4 +1,4 @@
-"""``sb3-rtw recipes`` (sb3_rtw.experiments.recipes): budgets, statistics, outputs, and trials as pure functions of
+"""``sb3-rtw recipes`` (sb3_rtw.experiments.recipe_table): budgets, statistics, outputs, and trials as pure functions of
 their spec (the same results in this process and in a worker process, stored results reused)."""
 
 from __future__ import annotations
@@ -14,8 +14,8 @@ import pytest
 from scipy import stats
 
 from sb3_rtw import cli
-from sb3_rtw.experiments import recipes as rc
-from sb3_rtw.experiments.recipes import trials as trials_module
+from sb3_rtw.experiments import recipe_table as rc
+from sb3_rtw.experiments.recipe_table import trials as trials_module
 from sb3_rtw.stages import schedule_timesteps
 
 #: the smallest comparison that runs every row: 1 seed, 2 updates of 4 queries x 2 plans per recipe
@@ -38,7 +38,7 @@ TINY = dict(
 def test_every_recipe_gets_the_same_budget_in_whole_updates():
     config = rc.RecipesConfig()  # 512 scenes / 128 queries: 4 updates per epoch, 20 in 5 epochs
     for epochs in (5.0, 10.0, 2.5):
-        for recipe in rc.RECIPE_NAMES:
+        for recipe in rc.ALL_RECIPES:
             stages = config.stages(recipe, epochs)
             total = schedule_timesteps(stages, config.rl_scenes, config.group_size, config.batch_size)
             assert total == round(epochs * 4) * config.batch_size * config.group_size, (recipe, epochs)
@@ -51,7 +51,7 @@ def test_every_recipe_gets_the_same_budget_in_whole_updates():
     ablation = rc.RecipesConfig(walk_reward="dac_nc_ttc", reanchor=False, delta=5.0)
     walk = ablation.stages("run_then_walk", 5.0)[1]
     assert walk.reward == "walk_dac_nc_ttc" and not walk.reanchor and walk.reward_kwargs["delta"] == 5.0
-    assert ablation.stages("walk_and_run", 5.0)[0].reward_kwargs["safety_terms"] == ("nc", "dac", "ttc")
+    assert ablation.stages("walk_and_run_mixed", 5.0)[0].reward_kwargs["safety_terms"] == ("nc", "dac", "ttc")
     with pytest.raises(ValueError, match="walk_reward must be one of"):
         rc.RecipesConfig(walk_reward="ttc")
     with pytest.raises(ValueError, match="seeds must be distinct"):
@@ -65,7 +65,8 @@ def test_trial_specs_rows_and_keys():
     sft, rest = rc.trial_specs(config)
     assert [s.row for s in sft] == ["sft", "sft"]
     rows = {s.row for s in rest}
-    assert rows == {*rc.RECIPE_NAMES, "ppo", *(f"{b}_10ep" for b in rc.BASELINES)}
+    baselines = [b for b in rc.BASELINES if b != "walk_and_run_mixed"]  # the default reading: alternating
+    assert rows == {*rc.RECIPE_NAMES, "ppo", *(f"{b}_10ep" for b in baselines)}
     assert {s.epochs for s in rest if s.row.endswith("_10ep")} == {10}
     assert all(s.init == rc.sft_path(config, s.seed) for s in rest)
     # the SFT does not depend on GRPO's settings; the recipe rows do
@@ -114,7 +115,7 @@ def test_summary_paired_differences_and_fig1_reading(tmp_path):
     change = summary["curve_changes"]["run_then_walk"]
     assert [p["pdms"] for p in change] == pytest.approx([0.0, 4.0, 8.0]) and change[-1]["pdms_ci95"] == pytest.approx(0.0)
     markdown = rc.recipes_markdown(summary)
-    assert "| Run-then-Walk | 51.0 ± " in markdown and "| Only Walk (10 ep) |" in markdown
+    assert "| Run-then-Walk | 5 | 51.0 ± " in markdown and "| Only Walk (10 ep) |" in markdown
     assert "+4.5 ± " in markdown and "reaches it after 1.50 epochs" in markdown
     path = rc.plot_recipe_curves(summary, str(tmp_path / "fig.png"))
     assert os.path.getsize(path) > 10_000
@@ -128,13 +129,20 @@ def _tiny_config(tmp_path, **overrides) -> rc.RecipesConfig:
 def test_run_recipes_end_to_end_and_the_executor_seam(tmp_path, monkeypatch):
     config = _tiny_config(tmp_path)
     summary = rc.run_recipes(config, progress_bar=False, verbose=0)
-    assert list(summary["recipes"]) == list(rc.ROWS)
+    assert list(summary["recipes"]) == ["sft", *rc.RECIPE_NAMES, "ppo"]
     for row, table in summary["recipes"].items():
         assert set(table) == set(rc.METRICS), row
         assert set(table["pdms"]) == {"mean", "ci95", "per_seed"} and table["pdms"]["ci95"] is None  # one seed
     with open(summary["paths"]["json"]) as f:
         stored = json.load(f)
-    assert stored["config"]["seeds"] == [0] and set(stored["recipes"]) == set(rc.ROWS)
+    assert stored["config"]["seeds"] == [0] and set(stored["recipes"]) == {"sft", *rc.RECIPE_NAMES, "ppo"}
+    # every recipe row records its final KL to SFT, the epochs it trained and Walk's term activity per rollout
+    for row in rc.RECIPE_NAMES:
+        extras = summary["extras"][row]
+        assert extras["kl_to_sft"]["mean"] >= 0.0 and extras["trained_epochs"]["mean"] == pytest.approx(1.0), row
+        assert summary["walk_terms"]["rows"][row]
+    assert summary["walk_terms"]["start"]["d_E_q0.5"]["mean"] > 0
+    assert os.path.getsize(summary["paths"]["radar"]) > 10_000
     assert os.path.exists(summary["paths"]["markdown"]) and os.path.getsize(summary["paths"]["figure"]) > 10_000
     # every trial starts from its seed's SFT: the first curve point of every row is the SFT's
     sft_point = summary["curves"]["sft"][0]["pdms"]
@@ -176,3 +184,157 @@ def test_cli_recipes_options_build_the_config(monkeypatch):
     assert cli.main(["recipes", "--quick"]) == 0
     assert seen["config"] == rc.RecipesConfig.quick(out="runs/recipes_quick")
     assert cli.main(["recipes", "--epochs", "-1"]) == 2
+
+
+def test_protocols_readings_and_run_stop_build_the_rows():
+    paper = rc.RecipesConfig(protocol="paper", walk_and_run="both")
+    assert paper.recipe_names() == rc.ALL_RECIPES
+    epochs = {s.row: s.epochs for s in rc.trial_specs(paper)[1] if s.seed == 0}
+    assert epochs == {
+        "only_run": 3.0,
+        "only_walk": 10.0,
+        "walk_and_run": 10.0,
+        "walk_and_run_mixed": 10.0,
+        "walk_then_run": 10.0,
+        "run_then_walk": 5.0,
+        "ppo": 5.0,
+    }
+    # Only Run under the paper protocol is Run-then-Walk's Run phase: the same stages, the same updates
+    assert [(s.name, s.epochs) for s in paper.stages("only_run", 3.0)] == [("run", 3.0)]
+    assert paper.stages("run_then_walk", 5.0)[0].epochs == 3.0
+    assert rc.RecipesConfig(walk_and_run="mixed").recipe_names() == (
+        "only_run", "only_walk", "walk_and_run_mixed", "walk_then_run", "run_then_walk",
+    )  # fmt: skip
+    # the alternating reading: Run and Walk epochs in turn, one KL reference and one optimizer, 3 + 2 at 5 epochs
+    alternating = rc.RecipesConfig().stages("walk_and_run", 5.0)
+    assert [(s.name, s.epochs) for s in alternating] == [
+        ("run_1", 1.0), ("walk_1", 1.0), ("run_2", 1.0), ("walk_2", 1.0), ("run_3", 1.0),
+    ]  # fmt: skip
+    assert not any(s.reanchor or s.resets_optimizer for s in alternating)
+    assert [s.reward for s in alternating[:2]] == ["run", "walk"]
+    assert alternating[1].reward_kwargs == {"delta": 10.0, "eta": 0.2}
+    half = rc.RecipesConfig(walk_and_run_period=0.5).stages("walk_and_run", 2.5)  # 4 updates per epoch: 2 per stage
+    assert [s.epochs for s in half] == [0.5] * 5
+    # the EP-plateau stop applies to Run-then-Walk's Run stage only
+    plateau = rc.RecipesConfig(run_stop="plateau")
+    assert plateau.switch("run_then_walk").metric == "rollout/ep" and plateau.switch("only_run") == "fixed"
+    assert rc.RecipesConfig().switch("run_then_walk") == "fixed"
+    # options that only pick rows leave the other rows' stored results valid; the ones a row trains with do not
+    base = {s.row: s.key() for s in rc.trial_specs(rc.RecipesConfig())[1]}
+    both = {s.row: s.key() for s in rc.trial_specs(rc.RecipesConfig(walk_and_run="both"))[1]}
+    assert all(both[row] == key for row, key in base.items())
+    stop = {s.row: s.key() for s in rc.trial_specs(plateau)[1]}
+    assert [row for row in base if stop[row] != base[row]] == ["run_then_walk"]
+    for name, value in (("protocol", "table5"), ("walk_and_run", "sum"), ("run_stop", "ep")):
+        with pytest.raises(ValueError, match=f"{name} must be one of"):
+            rc.RecipesConfig(**{name: value})
+
+
+def test_fig1_reading_counts_from_the_first_update_and_says_when_nothing_improves_on_sft():
+    def curves(**finals):
+        return {row: [{"epoch": 0.0, "pdms": 90.0}, {"epoch": 1.0, "pdms": 90.0 + d / 2}, {"epoch": 2.0, "pdms": 90.0 + d}]
+                for row, d in finals.items()}  # fmt: skip
+
+    # every baseline ends below SFT (90): none is a target, so Run-then-Walk "reaches" nothing at epoch 0
+    reach = rc.epochs_to_best_baseline(curves(only_run=-4.0, only_walk=-1.0, run_then_walk=-2.0))
+    assert reach["baseline"] is None and reach["run_then_walk_epochs"] is None and reach["improves_on_sft"] == []
+    # Run-then-Walk improves, no baseline does
+    reach = rc.epochs_to_best_baseline(curves(only_run=-4.0, only_walk=0.0, run_then_walk=2.0))
+    assert reach["baseline"] is None and reach["improves_on_sft"] == ["run_then_walk"]
+    # a baseline that improves on SFT is the target, reached after the first update (never at epoch 0)
+    reach = rc.epochs_to_best_baseline(curves(only_run=-4.0, only_walk=1.0, run_then_walk=2.0))
+    assert reach["baseline"] == "only_walk" and reach["run_then_walk_epochs"] == pytest.approx(1.0)
+    results = []
+    for seed in (0, 1):
+        for row, drop in (("sft", 0.0), ("only_run", -3.0), ("run_then_walk", -1.0)):
+            results.append(_fake(row, seed, 90 + drop, [90.0, 90.0 + drop]))
+    summary = rc.summarize(results, rc.RecipesConfig(seeds=(0, 1), ppo=False))
+    markdown = rc.recipes_markdown(summary)
+    assert "no recipe improves on SFT" in markdown and "reaches it after" not in markdown
+    assert summary["versus_sft"]["only_run"]["pdms"]["mean"] == pytest.approx(-3.0)  # each row minus SFT, by seed
+    assert "Each row minus SFT" in markdown
+
+
+def test_sweep_shares_sft_and_reads_the_regime(tmp_path, monkeypatch):
+    from sb3_rtw.experiments.recipe_table import sweep as sweep_module
+
+    calls = []
+
+    def fake_run(config, executor=None, progress_bar=True, verbose=1):
+        calls.append(config)
+        sft = os.path.dirname(rc.sft_path(config, 0))
+        assert os.path.isdir(sft) == (len(calls) > 1)  # the first table's SFT folder was copied in
+        os.makedirs(sft, exist_ok=True)
+        drop = -5.0 if config.learning_rate > 5e-6 else 0.5  # Only Run collapses at the larger rate
+        results = []
+        for seed in (0, 1):
+            results += [_fake("sft", seed, 90.0, [90.0]), _fake("only_run", seed, 90.0 + drop + seed, [90.0, 90.0 + drop])]
+            results.append(_fake("run_then_walk", seed, 89.0 + seed, [90.0, 89.0]))
+        return rc.summarize(results, config)
+
+    monkeypatch.setattr(sweep_module, "run_recipes", fake_run)
+    config = rc.RecipesConfig(seeds=(0, 1), ppo=False, out=str(tmp_path / "sweep"))
+    result = rc.run_sweep(config, "learning_rate", [1e-6, 1e-5], progress_bar=False, verbose=0)
+    assert [c.learning_rate for c in calls] == [1e-6, 1e-5]
+    assert [c.out for c in calls] == [
+        str(tmp_path / "sweep" / "learning_rate_1e-06"),
+        str(tmp_path / "sweep" / "learning_rate_1e-05"),
+    ]
+    regime = rc.regime_reading(result)
+    assert [entry["value"] for entry in regime] == ["1e-05"] and not regime[0]["significant"]
+    assert [row for row, _ in regime[0]["order"]] == ["sft", "run_then_walk", "only_run"]
+    markdown = open(result["paths"]["markdown"]).read()
+    assert "At learning_rate 1e-05 Only Run ends below SFT (PDMS -4.5 ± " in markdown
+    assert "SFT 90.0 > Run-then-Walk 89.5 > Only Run 85.5" in markdown
+    assert os.path.getsize(result["paths"]["figure"]) > 10_000
+    with pytest.raises(ValueError, match="at least two distinct values"):
+        rc.run_sweep(config, "delta", [5.0])
+    with pytest.raises(ValueError, match="option must be one of"):
+        rc.run_sweep(config, "beta", [0.0, 1.0])
+
+
+def test_cli_quick_with_each_new_option(monkeypatch):
+    seen = {}
+
+    def fake_run(config, executor=None, progress_bar=True):
+        seen["config"] = config
+
+    def fake_sweep(config, option, values, executor=None, progress_bar=True):
+        seen["sweep"] = (config, option, values)
+
+    monkeypatch.setattr(rc, "run_recipes", fake_run)
+    monkeypatch.setattr(rc, "run_sweep", fake_sweep)
+    for option, value, field, expected in (
+        ("--protocol", "paper", "protocol", "paper"),
+        ("--run-stop", "plateau", "run_stop", "plateau"),
+        ("--walk-and-run", "both", "walk_and_run", "both"),
+        ("--walk-delta", "2.5", "delta", 2.5),
+        ("--delta", "5", "delta", 5.0),
+        ("--learning-rate", "1e-5", "learning_rate", 1e-5),
+    ):
+        assert cli.main(["recipes", "--quick", option, value]) == 0, option
+        assert getattr(seen["config"], field) == expected and seen["config"].seeds == (0, 1), option
+    assert cli.main(["recipes", "--quick", "--learning-rate", "1e-6", "1e-5", "1e-4", "--no-ppo"]) == 0
+    config, option, values = seen["sweep"]
+    assert (option, values, config.ppo, config.rl_scenes) == ("learning_rate", [1e-6, 1e-5, 1e-4], False, 64)
+    assert cli.main(["recipes", "--quick", "--walk-delta", "2.5", "5", "10"]) == 0
+    assert seen["sweep"][1:] == ("delta", [2.5, 5.0, 10.0])
+    assert cli.main(["recipes", "--quick", "--learning-rate", "1e-6", "1e-5", "--delta", "2.5", "5"]) == 2
+    assert cli.main(["recipes", "--quick", "--learning-rate", "1e-6", "-1"]) == 2
+    with pytest.raises(SystemExit) as error:  # argparse's own usage error
+        cli.main(["recipes", "--quick", "--protocol", "table5"])
+    assert error.value.code == 2
+
+
+def test_quick_run_with_every_option_end_to_end(tmp_path):
+    """The tiny comparison with the paper protocol, both Walk-and-Run readings and the EP-plateau Run stop."""
+    config = _tiny_config(tmp_path, epochs=2.5, ppo=False, protocol="paper", walk_and_run="both", run_stop="plateau")
+    summary = rc.run_recipes(config, progress_bar=False, verbose=0)
+    assert list(summary["recipes"]) == ["sft", *rc.ALL_RECIPES]
+    trained = {row: extras["trained_epochs"]["mean"] for row, extras in summary["extras"].items() if extras}
+    # 2 updates per epoch; paper budgets scaled by 2.5 / 5: Only Run 1.5, the other baselines 5, Run-then-Walk 2.5 at most
+    assert trained["only_run"] == pytest.approx(1.5) and trained["walk_then_run"] == pytest.approx(5.0)
+    assert 1.5 <= trained["run_then_walk"] <= 2.5
+    markdown = open(summary["paths"]["markdown"]).read()
+    assert "protocol paper" in markdown and "≈ Only Run by construction" in markdown and "KL to SFT" in markdown
+    assert "Run stopped on an EP plateau" in markdown and "k >= 1 @ 2.5 m" in markdown

@@ -1,5 +1,5 @@
 """Experiments on a Ray cluster: :class:`RayExecutor`, the executor that ``sb3-rtw recipes --ray [ADDRESS]`` hands to
-:func:`sb3_rtw.experiments.recipes.run_trials` (optional extra ``[ray]``, docs/distributed.md).
+:func:`sb3_rtw.experiments.recipe_table.run_trials` (optional extra ``[ray]``, docs/distributed.md).
 
 Each ``submit(fn, *args)`` is one Ray task, returned as a :class:`concurrent.futures.Future`. A trial is a pure
 function of its spec (it sets its own seeds and torch thread count), so its result is the one the sequential run

@@ -11,21 +11,44 @@ from typing import Any
 
 from sb3_rtw.experiments.common import PLANNERS, default_policy_kwargs
 
-#: the five recipes, in the order of the tables
+#: the five recipes of the default table, in the order of the tables (Walk-and-Run: its ``walk_and_run`` reading)
 RECIPE_NAMES = ("only_run", "only_walk", "walk_and_run", "walk_then_run", "run_then_walk")
+#: every recipe a row can train: the five, and Walk-and-Run's mixed-reward reading (``walk_and_run="mixed"``)
+ALL_RECIPES = (*RECIPE_NAMES[:3], "walk_and_run_mixed", *RECIPE_NAMES[3:])
 #: the recipes Run-then-Walk is compared against (``--baseline-epochs`` runs them longer)
-BASELINES = ("only_run", "only_walk", "walk_and_run", "walk_then_run")
+BASELINES = ("only_run", "only_walk", "walk_and_run", "walk_and_run_mixed", "walk_then_run")
 #: every row of the table, in order (``<baseline>_<n>ep`` rows follow with ``baseline_epochs``)
-ROWS = ("sft", *RECIPE_NAMES, "ppo")
+ROWS = ("sft", *ALL_RECIPES, "ppo")
 #: display names of the rows
 ROW_TITLES = {
     "sft": "SFT",
     "only_run": "Only Run",
     "only_walk": "Only Walk",
-    "walk_and_run": "Walk-and-Run",
+    "walk_and_run": "Walk-and-Run (alternating)",
+    "walk_and_run_mixed": "Walk-and-Run (mixed reward, ≈ Only Run by construction)",
     "walk_then_run": "Walk-then-Run",
     "run_then_walk": "Run-then-Walk",
     "ppo": "PPO (SB3, PDMS reward)",
+}
+#: ``--walk-and-run`` choices: which reading(s) of Walk-and-Run the table has (docs/run_then_walk.md)
+WALK_AND_RUN_READINGS = {
+    "alternate": ("walk_and_run",),
+    "mixed": ("walk_and_run_mixed",),
+    "both": ("walk_and_run", "walk_and_run_mixed"),
+}
+#: ``--protocol`` choices
+PROTOCOLS = ("equal", "paper")
+#: ``--run-stop`` choices
+RUN_STOPS = ("fixed", "plateau")
+#: the paper protocol's budgets in epochs (its Table 5 reading): Only Run is Run-then-Walk's 3-epoch Run phase,
+#: the other baselines the 10-epoch baseline of its Table 1, Run-then-Walk 3 + 2
+PAPER_EPOCHS = {
+    "only_run": 3.0,
+    "only_walk": 10.0,
+    "walk_and_run": 10.0,
+    "walk_and_run_mixed": 10.0,
+    "walk_then_run": 10.0,
+    "run_then_walk": 5.0,
 }
 #: ``--walk-reward`` choices: the Walk safety terms of the paper's ablation -> reward presets
 WALK_REWARDS = {"dac": "walk_dac", "dac_nc": "walk", "dac_nc_ttc": "walk_dac_nc_ttc", "released": "walk_released"}
@@ -81,6 +104,15 @@ class RecipesConfig:
     :param sft_learning_rate: SFT learning rate (decaying to 0 over the last 30 % of the steps)
     :param sft_patience: SFT early stopping on the held-out L2 error (None: all epochs, the best one kept)
     :param policy_kwargs: extra policy keyword arguments (on top of the demo's network sizes)
+    :param protocol: ``"equal"`` (every recipe ``epochs``, the PPO row too) or ``"paper"`` (the budgets of
+        :data:`PAPER_EPOCHS`, scaled by ``epochs / 5``: Only Run 3, Run-then-Walk 3 + 2, the other baselines 10;
+        the PPO row ``epochs``)
+    :param walk_and_run: the Walk-and-Run reading(s), a key of :data:`WALK_AND_RUN_READINGS`: ``"alternate"``
+        (Run and Walk stages of ``walk_and_run_period`` epochs in turn, one KL reference and optimizer),
+        ``"mixed"`` (one stage of ``0.5 PDMS + 0.5 R_walk / 3``, nearly collinear with PDMS) or ``"both"``
+    :param walk_and_run_period: the length of each Run or Walk stage of the alternating reading, in epochs
+    :param run_stop: ``"fixed"`` or ``"plateau"``: Run-then-Walk's Run stage also ends once the per-epoch mean EP
+        of its rollouts stops improving (the paper's rule, :class:`sb3_rtw.stages.Plateau`), Walk keeps its length
     :param threads: torch threads per trial (results depend on it through floating-point reduction order)
     :param out: the output folder
     """
@@ -118,6 +150,10 @@ class RecipesConfig:
     sft_learning_rate: float = 1e-3
     sft_patience: int | None = None
     policy_kwargs: dict[str, Any] | None = None
+    protocol: str = "equal"
+    walk_and_run: str = "alternate"
+    walk_and_run_period: float = 1.0
+    run_stop: str = "fixed"
     threads: int = 1
     out: str = "runs/recipes"
 
@@ -146,13 +182,25 @@ class RecipesConfig:
             raise ValueError(f"planner must be one of {sorted(PLANNERS)}, got {self.planner!r}")
         if self.walk_reward not in WALK_REWARDS:
             raise ValueError(f"walk_reward must be one of {sorted(WALK_REWARDS)}, got {self.walk_reward!r}")
+        for name, allowed in (("protocol", PROTOCOLS), ("walk_and_run", WALK_AND_RUN_READINGS), ("run_stop", RUN_STOPS)):
+            if getattr(self, name) not in allowed:
+                raise ValueError(f"{name} must be one of {sorted(allowed)}, got {getattr(self, name)!r}")
         if self.suite not in ("navtest", "navhard", "train"):
             raise ValueError(f"suite must be one of ['navhard', 'navtest', 'train'], got {self.suite!r}")
         seeds = tuple(int(s) for s in self.seeds)
         if not seeds or len(set(seeds)) != len(seeds):
             raise ValueError(f"seeds must be distinct integers, at least one, got {self.seeds!r}")
         object.__setattr__(self, "seeds", seeds)
-        for name in ("epochs", "delta", "eta", "learning_rate", "clip_range", "clip_range_high", "max_grad_norm"):
+        for name in (
+            "epochs",
+            "walk_and_run_period",
+            "delta",
+            "eta",
+            "learning_rate",
+            "clip_range",
+            "clip_range_high",
+            "max_grad_norm",
+        ):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be a positive number, got {value!r}")
@@ -231,13 +279,36 @@ class RecipesConfig:
                 reanchor=self.reanchor,
             )
         length = total / per_epoch
+        if recipe == "walk_and_run":
+            period = max(1, round(self.walk_and_run_period * per_epoch)) / per_epoch
+            return recipes.walk_and_run_alternating(length, period=period, walk_reward=walk_reward, **walk)
+        if recipe == "walk_and_run_mixed":
+            return recipes.walk_and_run(length, walk_reward=walk_reward, **walk)
         if recipe == "only_run":
             return recipes.only_run(length)
         if recipe == "only_walk":
             return recipes.only_walk(length, walk_reward=walk_reward, **walk)
-        if recipe == "walk_and_run":
-            return recipes.walk_and_run(length, walk_reward=walk_reward, **walk)
-        raise ValueError(f"recipe must be one of {RECIPE_NAMES}, got {recipe!r}")
+        raise ValueError(f"recipe must be one of {ALL_RECIPES}, got {recipe!r}")
+
+    def recipe_names(self) -> tuple[str, ...]:
+        """The recipes of this table's rows, in table order (Walk-and-Run's reading(s) from ``walk_and_run``)."""
+        readings = WALK_AND_RUN_READINGS[self.walk_and_run]
+        return tuple(r for r in ALL_RECIPES if not r.startswith("walk_and_run") or r in readings)
+
+    def recipe_epochs(self, recipe: str) -> float:
+        """The budget of ``recipe``'s row in epochs under the config's ``protocol``."""
+        if self.protocol == "paper":
+            return PAPER_EPOCHS[recipe] * self.epochs / 5.0
+        return float(self.epochs)
+
+    def switch(self, recipe: str) -> Any:
+        """The stage switch of ``recipe``'s schedule: a :class:`~sb3_rtw.stages.Plateau` on EP for Run-then-Walk's
+        Run stage with ``run_stop="plateau"`` (patience 1 epoch, at least 1 epoch), else ``"fixed"``."""
+        if self.run_stop == "plateau" and recipe == "run_then_walk":
+            from sb3_rtw.stages import Plateau
+
+            return Plateau("rollout/ep", patience=1, min_epochs=1)
+        return "fixed"
 
     def to_dict(self) -> dict[str, Any]:
         """A JSON-able copy (the ``config`` of recipes.json)."""
@@ -282,7 +353,13 @@ class TrialSpec:
         if self.row == "sft":
             data: dict[str, Any] = {k: config[k] for k in SFT_FIELDS}
         else:
-            data = {k: v for k, v in config.items() if k not in ("seeds", "out", "baseline_epochs", "ppo")}
+            # the options that pick rows (not what a row trains) stay out, so a row's stored result is reused
+            skip = {"seeds", "out", "baseline_epochs", "ppo", "protocol", "walk_and_run"}
+            if not self.row.startswith("walk_and_run"):
+                skip.add("walk_and_run_period")
+            if self.recipe != "run_then_walk":
+                skip.add("run_stop")
+            data = {k: v for k, v in config.items() if k not in skip}
             data["sft"] = TrialSpec("sft", self.seed, self.config).key()
         data.update(row=self.row, seed=self.seed, recipe=self.recipe, epochs=self.epochs, init=self.init)
         return hashlib.sha256(json.dumps(data, sort_keys=True, default=str).encode()).hexdigest()[:16]
@@ -317,10 +394,10 @@ def trial_specs(config: RecipesConfig, progress_bar: bool = False) -> tuple[list
     rest: list[TrialSpec] = []
     for seed in config.seeds:
         init = sft_path(config, seed)
-        for recipe in RECIPE_NAMES:
-            rest.append(TrialSpec(recipe, seed, config, recipe, config.epochs, init, progress_bar))
+        for recipe in config.recipe_names():
+            rest.append(TrialSpec(recipe, seed, config, recipe, config.recipe_epochs(recipe), init, progress_bar))
         if config.baseline_epochs is not None and config.baseline_epochs != config.epochs:
-            for recipe in BASELINES:
+            for recipe in (r for r in BASELINES if r in config.recipe_names()):
                 row = f"{recipe}_{_epochs_label(config.baseline_epochs)}ep"
                 rest.append(TrialSpec(row, seed, config, recipe, config.baseline_epochs, init, progress_bar))
         if config.ppo:

@@ -13,7 +13,7 @@ import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 
 from sb3_rtw.experiments.common import PLANNERS, clone_human_plans, write_text
-from sb3_rtw.experiments.recipes.config import (
+from sb3_rtw.experiments.recipe_table.config import (
     METRICS,
     RecipesConfig,
     TrialSpec,
@@ -111,12 +111,67 @@ def vec_rescale_action(venv: Any) -> Any:
     return VecRescaleAction(venv)
 
 
+#: the endpoint steps at which every rollout's Walk-term activity is recorded (the Delta sensitivity reading)
+WALK_TERM_DELTAS = (2.5, 5.0, 10.0)
+#: the d_E quantiles recorded per rollout
+D_E_QUANTILES = (0.5, 0.9, 0.99, 1.0)
+
+
+class WalkTermsRecorder(BaseCallback):
+    """Per rollout: the stage, the quantiles of the sampled plans' endpoint distance d_E and, at each endpoint step of
+    :data:`WALK_TERM_DELTAS`, :func:`sb3_rtw.walk_terms.walk_term_activity` (:attr:`points`; the first rollout holds
+    the starting checkpoint's samples).
+
+    :param schedule: the trial's :class:`~sb3_rtw.schedule.StageScheduleCallback` (for the stage name)
+    :param eta: the endpoint decrement per step
+    """
+
+    def __init__(self, schedule: Any, eta: float):
+        super().__init__()
+        self.schedule = schedule
+        self.eta = eta
+        self.points: list[dict[str, Any]] = []
+
+    def _on_step(self) -> bool:
+        return True
+
+    def _on_rollout_end(self) -> None:
+        from sb3_rtw.walk_terms import walk_term_activity
+
+        metrics = getattr(self.model, "last_group_metrics", None)
+        if not metrics or "endpoint_l1" not in metrics:
+            return
+        d = np.asarray(metrics["endpoint_l1"], dtype=np.float64)
+        d = d[np.isfinite(d)]
+        point: dict[str, Any] = {"stage": self.schedule.current_stage.name, "epoch": float(self.model.epoch_progress)}
+        for q in D_E_QUANTILES:
+            point[f"d_E_q{q:g}"] = float(np.quantile(d, q)) if d.size else float("nan")
+        for delta in WALK_TERM_DELTAS:
+            for key, value in walk_term_activity(metrics, delta, self.eta).items():
+                point[f"{key}@{delta:g}"] = value
+        self.points.append(point)
+
+
+def policy_kl(policy: Any, reference: Any, observations: np.ndarray, samples: int = 4) -> float:
+    """The mean over ``observations`` of ``KL(policy || reference)`` summed over a plan's tokens (nats per plan),
+    estimated along ``samples`` plans of ``policy`` per observation."""
+    import torch as th
+
+    obs = np.repeat(np.asarray(observations), samples, axis=0)
+    with th.no_grad():
+        tensor = th.as_tensor(obs, dtype=th.float32, device=policy.device)
+        raw, _, _ = policy.sample(tensor, deterministic=False)
+        return float(policy.kl(tensor, raw, reference).sum(dim=-1).mean())
+
+
 def run_trial(spec: TrialSpec) -> dict[str, Any]:
     """Run one trial and return its result (see the module docstring); writes ``<spec.out>/result.json``.
 
     :return: ``row``, ``seed``, ``epochs``, ``metrics`` (the NAVSIM columns on the suite, mean x 100), ``curve``
         (``[{"epoch", **metrics}]`` on the curve subset), ``transitions`` (stage switches, in epochs), ``seconds``,
-        ``key`` (:meth:`TrialSpec.key`) and, for ``sft``, ``checkpoint`` and the SFT ``history``
+        ``key`` (:meth:`TrialSpec.key`), for ``sft`` ``checkpoint`` and the SFT ``history``, for a recipe
+        ``trained_epochs`` (the epochs it ran: shorter than ``epochs`` where a Plateau ended Run early),
+        ``kl_to_sft`` (:func:`policy_kl` on the curve subset) and ``walk_terms`` (:class:`WalkTermsRecorder`)
     """
     import torch as th
 
@@ -220,16 +275,27 @@ def _recipe_trial(spec: TrialSpec) -> dict[str, Any]:
     overrides = {k: v for k, v in config.grpo_kwargs().items() if k != "policy_kwargs"}
     model = GRPO.load(spec.init, env=venv, device="cpu", **overrides)
     stages = config.stages(spec.recipe, spec.epochs)
-    total = schedule_timesteps(stages, config.rl_scenes, model.group_size, model.batch_size)
-    schedule = StageScheduleCallback(stages, save_dir=spec.out, min_safe_support=0.0)
+    switch = config.switch(spec.recipe)
+    total = schedule_timesteps(stages, config.rl_scenes, model.group_size, model.batch_size, switch=switch)
+    schedule = StageScheduleCallback(stages, switch=switch, save_dir=spec.out, min_safe_support=0.0)
     per_epoch = config.rl_scenes * model.group_size
-    curve = CurveCallback(_curve_evaluator(config), per_epoch, config.evals_per_epoch)
-    model.learn(total, callback=[schedule, curve], progress_bar=spec.progress_bar, tb_log_name=spec.row)
+    evaluator = _curve_evaluator(config)
+    curve = CurveCallback(evaluator, per_epoch, config.evals_per_epoch)
+    walk_terms = WalkTermsRecorder(schedule, config.eta)
+    model.learn(total, callback=[schedule, curve, walk_terms], progress_bar=spec.progress_bar, tb_log_name=spec.row)
     model.save(os.path.join(spec.out, "final.zip"))
     metrics = _final_metrics(model, config, spec.row)
+    kl = policy_kl(model.policy, GRPO.load(spec.init, device="cpu").policy, evaluator.observations)
     venv.close()
     transitions = [(name, step / per_epoch) for name, step in schedule.transitions]
-    return {"metrics": metrics, "curve": curve.points, "transitions": transitions}
+    return {
+        "metrics": metrics,
+        "curve": curve.points,
+        "transitions": transitions,
+        "trained_epochs": model.num_timesteps / per_epoch,
+        "kl_to_sft": kl,
+        "walk_terms": walk_terms.points,
+    }
 
 
 def ppo_from_planner(policy: Any, venv: Any, config: RecipesConfig, seed: int) -> Any:
