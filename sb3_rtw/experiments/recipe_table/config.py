@@ -302,12 +302,14 @@ class RecipesConfig:
         return float(self.epochs)
 
     def switch(self, recipe: str) -> Any:
-        """The stage switch of ``recipe``'s schedule: a :class:`~sb3_rtw.stages.Plateau` on EP for Run-then-Walk's
-        Run stage with ``run_stop="plateau"`` (patience 1 epoch, at least 1 epoch), else ``"fixed"``."""
+        """The stage switch of ``recipe``'s schedule: with ``run_stop="plateau"`` Run-then-Walk's Run stage also ends
+        once the per-epoch mean EP of its rollouts has not risen by 0.005 for one epoch, after at least 2 epochs
+        (``Plateau("rollout/ep", patience=1, min_delta=0.005, min_epochs=2)``, docs/run_then_walk.md); else
+        ``"fixed"``."""
         if self.run_stop == "plateau" and recipe == "run_then_walk":
             from sb3_rtw.stages import Plateau
 
-            return Plateau("rollout/ep", patience=1, min_epochs=1)
+            return Plateau("rollout/ep", patience=1, min_delta=0.005, min_epochs=2)
         return "fixed"
 
     def to_dict(self) -> dict[str, Any]:
