@@ -380,6 +380,7 @@ RECIPES: dict[str, Callable[..., list[Stage]]] = {
     "only_walk": only_walk,
     "walk_then_run": walk_then_run,
     "walk_and_run": walk_and_run,
+    "walk_and_run_alternating": walk_and_run_alternating,
 }
 
 

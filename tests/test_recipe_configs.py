@@ -76,3 +76,18 @@ def test_walk_then_run_config_trains_end_to_end_at_a_small_scale(tmp_path):
     final = GRPO.load(result["paths"]["final"])
     assert final.num_timesteps == 160 and isinstance(final.policy.optimizer, th.optim.AdamW)
     assert 0.0 <= result["table"]["walk_then_run"]["pdms"] <= 100.0
+
+
+def test_walk_and_run_alternating_interleaves_run_and_walk_in_one_run():
+    from sb3_rtw.recipes import walk_and_run_alternating
+
+    stages = walk_and_run_alternating(epochs=2.5, period=1.0, delta=5.0, run_first=False)
+    assert [(s.name, s.reward, s.epochs) for s in stages] == [
+        ("walk_1", "walk", 1.0),
+        ("run_1", "run", 1.0),
+        ("walk_2", "walk", 0.5),
+    ]
+    assert stages[0].reward_kwargs == {"delta": 5.0, "eta": 0.2} and stages[0].is_walk and not stages[1].is_walk
+    assert not any(s.reanchor or s.resets_optimizer for s in stages)  # one KL reference, one optimizer
+    with pytest.raises(ValueError, match="period must be a positive number"):
+        walk_and_run_alternating(period=0)

@@ -74,7 +74,14 @@ def test_walk_and_run_is_one_mixed_stage():
 
 
 def test_registry_of_recipes():
-    assert set(RECIPES) == {"run_then_walk", "only_run", "only_walk", "walk_then_run", "walk_and_run"}
+    assert set(RECIPES) == {
+        "run_then_walk",
+        "only_run",
+        "only_walk",
+        "walk_then_run",
+        "walk_and_run",
+        "walk_and_run_alternating",
+    }
     for name in RECIPES:
         stages = get_recipe(name)
         assert stages and all(isinstance(s, Stage) for s in stages)
