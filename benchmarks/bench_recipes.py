@@ -7,6 +7,7 @@ learning rate, from the same SFT checkpoint per seed, and prints the final NAVSI
 the numbers in docs/run_then_walk.md ("The learning rate on rtw_drive") were measured.
 
     .venv/bin/python benchmarks/bench_recipes.py --quick
+    .venv/bin/python benchmarks/bench_recipes.py --quick --learning-rate 1e-6 1e-5 1e-4 --no-ppo   # a timed sweep
     .venv/bin/python benchmarks/bench_recipes.py --seeds 0 --epochs 3 --n-scenes 256 \\
         --sweep-learning-rate 1e-6 3e-6 1e-5 --rows only_run
 """
@@ -31,6 +32,13 @@ def main(argv: list[str] | None = None) -> None:
     args = cli.build_parser().parse_args(["recipes", *rest])
     config = cli.recipes_config(args)
     start = time.perf_counter()
+    sweep = cli.recipes_sweep(args)
+    if own.sweep_learning_rate is None and sweep is not None:  # several --learning-rate / --delta values
+        result = rc.run_sweep(config, *sweep, progress_bar=not args.no_progress_bar)
+        print(f"\nwall time {time.perf_counter() - start:.0f} s; mean seconds per trial of each row and value:")
+        for value, table in result["tables"].items():
+            print(f"  {sweep[0]} {value}: " + ", ".join(f"{row} {s:.0f}" for row, s in table["seconds"].items()))
+        return
     if own.sweep_learning_rate is None:
         summary = rc.run_recipes(config, progress_bar=not args.no_progress_bar)
         print(f"\nwall time {time.perf_counter() - start:.0f} s; mean seconds per trial of each row:")

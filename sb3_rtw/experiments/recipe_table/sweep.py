@@ -92,7 +92,7 @@ def regime_reading(result: Mapping[str, Any], metric: str = "pdms") -> list[dict
     """Per value at which Only Run ends below SFT (the mean of its paired change is negative): the value, Only Run's
     change from SFT, whether its interval excludes 0, and the rows ordered by mean ``metric`` (highest first)."""
     out = []
-    for value, table in result["tables"].items():
+    for value, table in sorted(result["tables"].items(), key=lambda item: float(item[0])):
         change = table.get("versus_sft", {}).get("only_run", {}).get(metric)
         if change is None or not change["mean"] < 0:
             continue
@@ -113,7 +113,7 @@ def sweep_markdown(result: Mapping[str, Any]) -> str:
     """sweep.md: PDMS and EPDMS per row and value, each row minus SFT, Run-then-Walk minus each row, the regime."""
     option, tables = result["option"], result["tables"]
     config = result["config"]
-    values = list(tables)
+    values = sorted(tables, key=float)  # the tables ran in the order given; shown in increasing order
     rows: list[str] = []
     for table in tables.values():
         rows += [row for row in table["recipes"] if row not in rows]
@@ -179,7 +179,8 @@ def plot_sweep(result: Mapping[str, Any], path: str, metric: str = "pdms") -> st
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    option, tables = result["option"], result["tables"]
+    option = result["option"]
+    tables = {v: result["tables"][v] for v in sorted(result["tables"], key=float)}
     x = np.array([float(v) for v in tables])
     rows: list[str] = []
     for table in tables.values():
