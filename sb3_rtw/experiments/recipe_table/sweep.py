@@ -165,7 +165,8 @@ def sweep_markdown(result: Mapping[str, Any]) -> str:
         order = " > ".join(f"{_title(row)} {value:.1f}" for row, value in entry["order"])
         lines.append(
             f"At {option} {entry['value']} Only Run ends below SFT (PDMS {_cell(change, signed=True)}"
-            f"{'' if entry['significant'] else ', interval including 0'}); the rows by mean PDMS: {order}."
+            f"{'' if entry['significant'] else ', one seed: no interval' if change['ci95'] is None else ', interval including 0'}"
+            f"); the rows by mean PDMS: {order}."
         )
     lines.append("")
     return "\n".join(lines)
