@@ -162,11 +162,11 @@ def sweep_markdown(result: Mapping[str, Any]) -> str:
         lines.append(f"Only Run does not end below SFT in PDMS at any {option} of this sweep.")
     for entry in regime:
         change = entry["only_run_minus_sft"]
+        note = "" if entry["significant"] else ", one seed" if change["ci95"] is None else ", interval including 0"
         order = " > ".join(f"{_title(row)} {value:.1f}" for row, value in entry["order"])
         lines.append(
             f"At {option} {entry['value']} Only Run ends below SFT (PDMS {_cell(change, signed=True)}"
-            f"{'' if entry['significant'] else ', one seed: no interval' if change['ci95'] is None else ', interval including 0'}"
-            f"); the rows by mean PDMS: {order}."
+            f"{note}); the rows by mean PDMS: {order}."
         )
     lines.append("")
     return "\n".join(lines)
