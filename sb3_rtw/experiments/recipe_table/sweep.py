@@ -173,8 +173,8 @@ def sweep_markdown(result: Mapping[str, Any]) -> str:
 
 
 def plot_sweep(result: Mapping[str, Any], path: str, metric: str = "pdms") -> str:
-    """sweep.png: ``metric`` against the swept value per row (mean and 95 % interval over seeds; log x for the
-    learning rate)."""
+    """sweep.png: ``metric`` against the swept value per row (mean and 95 % interval over seeds, each seed's value
+    as a cross; log x for the learning rate; the y axis spans the seeds' values)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -187,13 +187,21 @@ def plot_sweep(result: Mapping[str, Any], path: str, metric: str = "pdms") -> st
     for table in tables.values():
         rows += [row for row in table["recipes"] if row not in rows]
     fig, ax = plt.subplots(figsize=(7.5, 5))
+    seen: list[float] = []
     for i, row in enumerate(rows):
         stats = [tables[v]["recipes"].get(row, {}).get(metric) for v in tables]
         mean = np.array([np.nan if s is None else s["mean"] for s in stats])
         ci = np.array([0.0 if s is None or s["ci95"] is None else s["ci95"] for s in stats])
+        shift = x * (1 + 0.04 * (i - len(rows) / 2)) if option == "learning_rate" else x + 0.04 * (i - len(rows) / 2)
         style = dict(lw=2.5) if row == "run_then_walk" else dict(lw=1.2, ls="--" if row in ("sft", "ppo") else "-")
-        ax.errorbar(x * (1 + 0.03 * (i - len(rows) / 2) if option == "learning_rate" else 1), mean, yerr=ci,
-                    marker="o", ms=4, capsize=3, label=_title(row), **style)  # fmt: skip
+        line = ax.errorbar(shift, mean, yerr=ci, marker="o", ms=4, capsize=3, label=_title(row), **style)
+        for xi, s in zip(shift, stats, strict=True):  # the seeds themselves (two seeds make a wide t-interval)
+            if s is not None:
+                values = list(s["per_seed"].values())
+                seen += values
+                ax.plot([xi] * len(values), values, "x", ms=4, color=line[0].get_color(), alpha=0.7)
+    if seen:  # the axis follows the seeds' values, not the intervals (which a few seeds make very wide)
+        ax.set_ylim(min(seen) - 2.0, min(100.5, max(seen) + 2.0))
     if option == "learning_rate":
         ax.set_xscale("log")
     ax.set_xlabel(option.replace("_", " ") + (" (m)" if option == "delta" else ""))
@@ -201,7 +209,7 @@ def plot_sweep(result: Mapping[str, Any], path: str, metric: str = "pdms") -> st
     config = result["config"]
     ax.set_title(
         f"{config['planner']} planner, {config['suite']} ({config['n_scenes'] or 'all'} scenes), seeds "
-        f"{', '.join(map(str, config['seeds']))}: mean ± 95 % interval",
+        f"{', '.join(map(str, config['seeds']))}: mean ± 95 % interval (clipped), x: each seed",
         fontsize=9,
     )
     ax.grid(alpha=0.3)
