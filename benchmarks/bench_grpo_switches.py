@@ -109,6 +109,8 @@ def checkpoints(planner: str, args: argparse.Namespace) -> str:
 
 def load(path: str, seed: int, args: argparse.Namespace, **overrides) -> tuple[GRPO, Rows]:
     env = train_subset_env(args.n_envs, range(args.rl_scenes))
+    if args.trial_learning_rate is not None:
+        overrides["learning_rate"] = args.trial_learning_rate
     model = GRPO.load(path, env=env, device="cpu", seed=seed, **overrides)
     model.set_random_seed(seed)
     model._rng = np.random.default_rng(seed)
@@ -207,6 +209,8 @@ def main() -> None:
     parser.add_argument("--gspo-updates", type=int, default=16)
     parser.add_argument("--eval-scenes", type=int, default=128)
     parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--trial-learning-rate", type=float, help="the trials' learning rate (default: the checkpoint's)")
+    parser.add_argument("--tag", default="", help="suffix of the results file <part><tag>.json")
     args = parser.parse_args()
     th.set_num_threads(args.threads)
 
@@ -223,7 +227,7 @@ def main() -> None:
             result = trial(run_path, seed, arm, evaluate, args)
             trials.append(result)
             print(json.dumps(result), flush=True)
-            with open(os.path.join(args.out, f"{args.part}.json"), "w") as f:
+            with open(os.path.join(args.out, f"{args.part}{args.tag}.json"), "w") as f:
                 json.dump({"args": vars(args), "start": start, "trials": trials}, f, indent=1)
     if args.part == "walk":
         keys = ["updates", "effective_samples_per_cpu_s", "frac_reward_zero_std", "frac_groups_dropped", "eval_pdms", "wall_s"]
