@@ -174,9 +174,9 @@ def gspo_trial(run_path: str, seed: int, arm: str, evaluate: SubsetEvaluator, ar
 def interval(values: list[float]) -> str:
     values = np.asarray(values, dtype=np.float64)
     if len(values) < 2:
-        return f"{values.mean():.3f}"
+        return f"{values.mean():.4g}"
     half = stats.t.ppf(0.975, len(values) - 1) * values.std(ddof=1) / np.sqrt(len(values))
-    return f"{values.mean():.3f} +- {half:.3f}"
+    return f"{values.mean():.4g} +- {half:.2g}"
 
 
 def report(trials: list[dict], arms: list[str], keys: list[str]) -> None:
