@@ -181,6 +181,8 @@ def interval(values: list[float]) -> str:
 
 def report(trials: list[dict], arms: list[str], keys: list[str]) -> None:
     for key in keys:
+        if not all(key in t for t in trials):  # results of an older version of this script
+            continue
         by_arm = {arm: [t[key] for t in trials if t["arm"] == arm] for arm in arms}
         line = "  ".join(f"{arm}: {interval(v)}" for arm, v in by_arm.items() if v)
         print(f"{key:28s} {line}")
@@ -211,15 +213,26 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--trial-learning-rate", type=float, help="the trials' learning rate (default: the checkpoint's)")
     parser.add_argument("--tag", default="", help="suffix of the results file <part><tag>.json")
+    parser.add_argument("--report-only", action="store_true", help="print the summary of <out>/<part><tag>.json")
     args = parser.parse_args()
     th.set_num_threads(args.threads)
+    arms = ["none", "filter", "resample"] if args.part == "walk" else ["token", "sequence"]
+    if args.part == "walk":
+        keys = ["updates", "effective_samples_per_cpu_s", "frac_reward_zero_std", "frac_groups_dropped", "eval_pdms", "wall_s"]
+    else:
+        keys = ["clip_fraction", "clip_ratio_low", "clip_ratio_high", "approx_kl", "eval_pdms", "wall_s"]
+    if args.report_only:
+        with open(os.path.join(args.out, f"{args.part}{args.tag}.json")) as f:
+            saved = json.load(f)
+        print("start:", json.dumps(saved.get("start")))
+        report(saved["trials"], arms, keys)
+        return
 
     planner = "gaussian" if args.part == "walk" else "token"
     run_path = checkpoints(planner, args)
     evaluate = SubsetEvaluator(*subset_observations("navtest", rtw_drive.suite_seeds("navtest")[: args.eval_scenes]))
     start = evaluate(GRPO.load(run_path, device="cpu"))
     print(json.dumps({"start_checkpoint": run_path, **{f"eval_{k}": v for k, v in start.items()}}), flush=True)
-    arms = ["none", "filter", "resample"] if args.part == "walk" else ["token", "sequence"]
     trial = walk_trial if args.part == "walk" else gspo_trial
     trials = []
     for seed in args.seeds:
@@ -229,10 +242,6 @@ def main() -> None:
             print(json.dumps(result), flush=True)
             with open(os.path.join(args.out, f"{args.part}{args.tag}.json"), "w") as f:
                 json.dump({"args": vars(args), "start": start, "trials": trials}, f, indent=1)
-    if args.part == "walk":
-        keys = ["updates", "effective_samples_per_cpu_s", "frac_reward_zero_std", "frac_groups_dropped", "eval_pdms", "wall_s"]
-    else:
-        keys = ["clip_fraction", "clip_ratio_low", "clip_ratio_high", "approx_kl", "eval_pdms", "wall_s"]
     report(trials, arms, keys)
 
 
