@@ -198,11 +198,29 @@ def _lateral_command(lat: np.ndarray, head: np.ndarray, steer: np.ndarray, v: np
     (lateral error, heading error, steering angle) with the velocity profile v_k = v + acc * dt * k and the
     curvature window ``curv`` (H, N, time-major). With that linear velocity profile every entry of the
     composed zero-input response and input response is a polynomial in (v, acc) with constant weights,
-    except the curvature terms, which are five constant weighted sums of the curvature window.
+    except the curvature terms, which are five constant weighted sums of the curvature window
+    (:func:`_window_sums`, computed for every step at once by :func:`track_reference`).
     """
+    return _lateral_from_sums(lat, head, steer, v, acc, cols_matmul(_LAT_ROWS, curv))
+
+
+def _window_sums(curv_prof: np.ndarray, t_len: int) -> np.ndarray:
+    """(T - 1, 5, N): the five weighted sums of the curvature window of every tracking step (each window's
+    product on its own, as :func:`_lateral_command` computes it step by step)."""
+    n_prof = curv_prof.shape[0]
+    t = np.arange(t_len - 1)
+    ref_idx = np.minimum(t + TRACKING_HORIZON, n_prof - 1)
+    rows = np.minimum(t[:, None] + np.arange(TRACKING_HORIZON)[None, :], ref_idx[:, None])  # (T - 1, H)
+    windows = np.ascontiguousarray(np.moveaxis(curv_prof[rows], 2, 1))  # (T - 1, N, H)
+    return np.moveaxis(np.matmul(_LAT_ROWS, windows[..., None])[..., 0], 1, 2)  # (T - 1, 5, N)
+
+
+def _lateral_from_sums(lat: np.ndarray, head: np.ndarray, steer: np.ndarray, v: np.ndarray, acc: np.ndarray,
+                       sums: np.ndarray) -> np.ndarray:  # fmt: skip
+    """:func:`_lateral_command` with the curvature window's five sums given ((5, N))."""
     w = _LAT
     dt, wb = DT, EGO_WHEELBASE
-    m0, m1, mc1, mc2, mc3 = cols_matmul(_LAT_ROWS, curv)  # (5, N)
+    m0, m1, mc1, mc2, mc3 = sums
     va = v * acc * dt
     aa = (acc * dt) ** 2
     vv = v * v
@@ -215,12 +233,15 @@ def _lateral_command(lat: np.ndarray, head: np.ndarray, steer: np.ndarray, v: np
     he = head + st_l * sum_vdt - sum_vk
     bh = dt**2 / wb * (v * w["k1"] + acc * dt * w["k2"])
     be = dt**3 / wb * (vv * w["d1"] + va * w["d2"] + aa * w["d3"])
-    bs = dt * TRACKING_HORIZON
     he = fast_wrap(he)
-    st = fast_wrap(steer)
     q0, q1, q2 = Q_LATERAL
-    num = q0 * be * e + q1 * bh * he + q2 * bs * st
-    den = q0 * be * be + q1 * bh * bh + q2 * bs * bs + R_LATERAL
+    num = q0 * be * e + q1 * bh * he
+    den = q0 * be * be + q1 * bh * bh
+    if q2 != 0.0:  # the steering-angle cost (0 in nuPlan's tracker: its terms add exact zeros)
+        bs = dt * TRACKING_HORIZON
+        num = num + q2 * bs * fast_wrap(steer)
+        den = den + q2 * bs * bs
+    den = den + R_LATERAL
     return -num / den
 
 
@@ -234,6 +255,11 @@ def track_reference(
     navsim_compat: bool = True,
 ) -> np.ndarray:
     """Track 10 Hz reference poses with the LQR controller and the kinematic bicycle.
+
+    Everything the 40 steps read that no simulated state changes (the fitted profiles, the reference velocity
+    and curvature-window sums of every step, the reference headings' sines and cosines) is computed for all
+    steps at once before the loop, so the loop itself is a fixed number of array operations per step,
+    whatever the number of plans.
 
     :param reference: (N, T, 3) world-frame rear-axle reference poses at t = 0, 0.1, ... s
     :param speed: (N,) initial speed
@@ -259,40 +285,47 @@ def track_reference(
     v, a, yr, st = speed.copy(), accel.copy(), yaw_rate.copy(), np.asarray(steering, dtype=np.float64).copy()
     out[X, 0], out[Y, 0], out[HEADING, 0], out[SPEED, 0] = x, y, h, v
     out[ACCEL, 0], out[YAW_RATE, 0], out[STEER, 0] = a, yr, st
-    hor = np.arange(TRACKING_HORIZON)
+    if t_len < 2:
+        return np.ascontiguousarray(np.transpose(out, (2, 1, 0)))
     b_lon = TRACKING_HORIZON * DT
     lon_gain = b_lon * Q_LONGITUDINAL / (b_lon * Q_LONGITUDINAL * b_lon + R_LONGITUDINAL)
     acc_blend = DT / (DT + ACCEL_TIME_CONSTANT)
     st_blend = DT / (DT + STEERING_TIME_CONSTANT)
+    # what the steps read that no simulated state changes, for all steps at once
+    steps = np.arange(t_len - 1)
+    v_ref_all = vel_prof[np.minimum(steps + TRACKING_HORIZON, n_prof - 1)]  # (T - 1, N)
+    sums_all = _window_sums(curv_prof, t_len)  # (T - 1, 5, N)
+    rx_all, ry_all, rh_all = ref_t[:-1, :, 0], ref_t[:-1, :, 1], ref_t[:-1, :, 2]
+    c_all, s_all = np.cos(rh_all), np.sin(rh_all)
+    stop_ref_all = v_ref_all <= STOPPING_VELOCITY
+    any_stop_ref = stop_ref_all.any(axis=1)
+    step_turn = DT / EGO_WHEELBASE
     for t in range(t_len - 1):
-        ref_idx = min(t + TRACKING_HORIZON, n_prof - 1)
-        v_ref = vel_prof[ref_idx]
-        curv = curv_prof[np.minimum(t + hor, ref_idx)]  # (H, N)
-        rx, ry, rh = ref_t[t, :, 0], ref_t[t, :, 1], ref_t[t, :, 2]
-        c_r, s_r = np.cos(rh), np.sin(rh)
-        lat = -(x - rx) * s_r + (y - ry) * c_r
-        head = fast_wrap(h - rh)
-        stop = (v_ref <= STOPPING_VELOCITY) & (v <= STOPPING_VELOCITY)
+        v_ref = v_ref_all[t]
+        s_r, c_r = s_all[t], c_all[t]
+        lat = -(x - rx_all[t]) * s_r + (y - ry_all[t]) * c_r
+        head = fast_wrap(h - rh_all[t])
         acc_lqr = -lon_gain * (v - v_ref)
-        sr_lqr = _lateral_command(lat, head, st, v, acc_lqr, curv)
-        if stop.any():
+        sr_lqr = _lateral_from_sums(lat, head, st, v, acc_lqr, sums_all[t])
+        stop = stop_ref_all[t] & (v <= STOPPING_VELOCITY) if any_stop_ref[t] else None
+        if stop is not None and stop.any():
             acc_cmd = np.where(stop, -STOPPING_GAIN * (v - v_ref), acc_lqr)
             sr_cmd = np.where(stop, 0.0, sr_lqr)
         else:
             acc_cmd, sr_cmd = acc_lqr, sr_lqr
         # kinematic bicycle with first-order command lags
-        a_new = a + acc_blend * (acc_cmd - a)
-        sr_upd = st_blend * sr_cmd  # (steering after the lag - steering) / dt
-        tan_st = np.tan(st)
-        x_next = x + v * np.cos(h) * DT
-        y_next = y + v * np.sin(h) * DT
-        h_next = fast_wrap(h + v * tan_st * (DT / EGO_WHEELBASE))
-        v_next = v + a_new * DT
-        st_next = np.clip(st + sr_upd * DT, -MAX_STEERING, MAX_STEERING)
-        yr_next = v_next * np.tan(st_next) / EGO_WHEELBASE
         o = out[:, t + 1]
-        o[X], o[Y], o[HEADING], o[SPEED], o[ACCEL] = x_next, y_next, h_next, v_next, a_new
-        o[YAW_RATE], o[STEER], o[STEER_RATE], o[YAW_ACCEL] = yr_next, st_next, sr_upd, (yr_next - yr) / DT
+        a_new = np.add(a, acc_blend * (acc_cmd - a), out=o[ACCEL])
+        sr_upd = np.multiply(st_blend, sr_cmd, out=o[STEER_RATE])  # (steering after the lag - steering) / dt
+        tan_st = np.tan(st)
+        x_next = np.add(x, v * np.cos(h) * DT, out=o[X])
+        y_next = np.add(y, v * np.sin(h) * DT, out=o[Y])
+        h_next = fast_wrap(h + v * tan_st * step_turn)
+        o[HEADING] = h_next
+        v_next = np.add(v, a_new * DT, out=o[SPEED])
+        st_next = np.clip(st + sr_upd * DT, -MAX_STEERING, MAX_STEERING, out=o[STEER])
+        yr_next = np.divide(v_next * np.tan(st_next), EGO_WHEELBASE, out=o[YAW_RATE])
+        np.divide(yr_next - yr, DT, out=o[YAW_ACCEL])
         x, y, h, v, a, yr, st = x_next, y_next, h_next, v_next, a_new, yr_next, st_next
     return np.ascontiguousarray(np.transpose(out, (2, 1, 0)))
 
