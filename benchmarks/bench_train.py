@@ -7,16 +7,26 @@ memory (``ru_maxrss``) is per algorithm. GRPO takes ``group_size * batch_size`` 
 epoch, one minibatch); "PPO matched" takes the same samples per update with the same optimisation (one
 epoch, one minibatch), "PPO default" uses SB3's defaults (10 epochs, minibatch 64).
 
+``--compare COMMIT`` also runs every algorithm on that commit's tree (exported with ``git archive``; each run
+in its own process with that tree first on ``PYTHONPATH``), interleaved with this tree's runs, and prints the
+ratio of the samples/s per algorithm.
+
     .venv/bin/python benchmarks/bench_train.py
     .venv/bin/python benchmarks/bench_train.py --samples 8192 --n-envs 128
+    OMP_NUM_THREADS=1 taskset -c 0 .venv/bin/python benchmarks/bench_train.py --algos GRPO "PPO matched" --compare 710775c
 """
 
 from __future__ import annotations
 
 import argparse
-import multiprocessing as mp
+import json
+import os
 import resource
+import subprocess
+import sys
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 import torch as th
@@ -30,7 +40,10 @@ def _rss_mib() -> float:
     return float("nan")
 
 
-def _worker(algo: str, args: argparse.Namespace, queue: mp.Queue) -> None:
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _worker(algo: str, args: argparse.Namespace) -> dict:
     th.set_num_threads(args.threads)
     from rtw_drive import DrivingVecEnv, make_scenes, suite_seeds
     from stable_baselines3 import PPO
@@ -70,7 +83,25 @@ def _worker(algo: str, args: argparse.Namespace, queue: mp.Queue) -> None:
     seconds = time.perf_counter() - start
     samples = model.num_timesteps
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    queue.put(dict(algo=algo, samples=samples, seconds=seconds, peak_mib=peak, baseline_mib=baseline))
+    return dict(algo=algo, samples=samples, seconds=seconds, peak_mib=peak, baseline_mib=baseline)
+
+
+def _export(commit: str) -> tuple[str, str]:
+    """The tree of ``commit`` in a temporary folder (git archive); returns (folder, short hash)."""
+    short = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", commit], check=True, capture_output=True,
+                           text=True).stdout.strip()  # fmt: skip
+    folder = tempfile.mkdtemp(prefix=f"bench_train_{short}_")
+    archive = subprocess.run(["git", "-C", str(ROOT), "archive", commit], check=True, capture_output=True).stdout
+    subprocess.run(["tar", "-x", "-C", folder], input=archive, check=True)
+    return folder, short
+
+
+def _run(tree: str, algo: str, argv: list[str]) -> dict:
+    """One algorithm in a fresh process importing ``tree`` (its peak memory is its own)."""
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([tree, os.path.join(tree, "envs")]))
+    cmd = [sys.executable, str(Path(__file__).resolve()), *argv, "--single", algo]
+    out = subprocess.run(cmd, env=env, check=True, capture_output=True, text=True, cwd=tempfile.gettempdir()).stdout
+    return json.loads(out.strip().splitlines()[-1])
 
 
 def main() -> None:
@@ -84,24 +115,48 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--algos", nargs="+", default=["GRPO", "PPO matched", "PPO default"])
     parser.add_argument("--rounds", type=int, default=3, help="interleaved repetitions; the median is reported")
+    parser.add_argument("--compare", default=None, metavar="COMMIT", help="also run that commit's tree, interleaved")
+    parser.add_argument("--single", default=None, help=argparse.SUPPRESS)
     args = parser.parse_args()
+    if args.single is not None:
+        print(json.dumps(_worker(args.single, args)))
+        return
+    argv = [a for a in sys.argv[1:]]
+    if "--compare" in argv:
+        k = argv.index("--compare")
+        del argv[k : k + 2]
 
-    ctx = mp.get_context("fork")
-    runs: dict[str, list[dict]] = {algo: [] for algo in args.algos}
-    for _ in range(args.rounds):  # interleaved, so that a change of machine load hits every algorithm alike
-        for algo in args.algos:
-            queue = ctx.Queue()
-            proc = ctx.Process(target=_worker, args=(algo, args, queue))
-            proc.start()
-            runs[algo].append(queue.get())
-            proc.join()
-    results = []
-    for algo_runs in runs.values():
+    trees = [("this tree", str(ROOT))]
+    folder = None
+    if args.compare:
+        folder, short = _export(args.compare)
+        trees.append((short, folder))
+    runs: dict[tuple[str, str], list[dict]] = {(t, algo): [] for t, _ in trees for algo in args.algos}
+    try:
+        for _ in range(args.rounds):  # interleaved, so that a change of machine load hits every run alike
+            for algo in args.algos:
+                for name, tree in trees:
+                    runs[(name, algo)].append(_run(tree, algo, argv))
+    finally:
+        if folder:
+            subprocess.run(["rm", "-rf", folder], check=False)
+    by_tree: dict[str, list[dict]] = {name: [] for name, _ in trees}
+    for (name, _), algo_runs in runs.items():
         algo_runs.sort(key=lambda r: r["samples"] / r["seconds"])
         median = dict(algo_runs[len(algo_runs) // 2])
         median["peak_mib"] = max(r["peak_mib"] for r in algo_runs)
-        results.append(median)
+        by_tree[name].append(median)
+    for name, results in by_tree.items():
+        print(f"--- {name}")
+        _report(args, results)
+    if args.compare:
+        (new_name, new), (old_name, old) = by_tree.items()
+        for a, b in zip(new, old, strict=True):
+            ratio = (a["samples"] / a["seconds"]) / (b["samples"] / b["seconds"])
+            print(f"{a['algo']} samples/s, {new_name} / {old_name}: {ratio:.2f}x")
 
+
+def _report(args: argparse.Namespace, results: list[dict]) -> None:
     print(
         f"rtw_drive DrivingVecEnv: {args.n_envs} envs, {args.n_scenes} scenes, {args.samples} samples, "
         f"net_arch {args.net_arch}, {args.group_size * args.batch_size} samples per update, {args.threads} thread(s), "

@@ -47,7 +47,7 @@ def _finish(
     ec_available: np.ndarray,
     navsim_compat: bool = True,
 ) -> dict[str, np.ndarray]:
-    """EP and the aggregates from the raw sub-scores of :func:`rtw_drive.scoring.passes._score_batch`.
+    """EP and the aggregates from the raw sub-scores of :func:`rtw_drive.scoring.passes.score_batch`.
 
     :param ref_pdms: (N,) the reference trajectory's multiplied progress m_ref * progress_ref, PDMS rules
     :param ref_epdms: (N,) the same with the EPDMS rules

@@ -22,7 +22,7 @@ import numpy as np
 from rtw_drive import METRIC_KEYS
 from rtw_drive.scenes.scene import N_PLAN, N_STATES, Scene
 from rtw_drive.scoring.aggregation import EXTRA_KEYS, _apply_invalid, _empty_keys, _epdms_sub, _finish
-from rtw_drive.scoring.batch import _Batch, _check_on_invalid, _get_batch, _sanitize, _states_from_xyhv, _to_world
+from rtw_drive.scoring.batch import Batch, check_on_invalid, get_batch, sanitize, states_from_xyhv, to_world
 from rtw_drive.scoring.cache import (
     SceneCache,
     _stored_caches,
@@ -31,7 +31,7 @@ from rtw_drive.scoring.cache import (
     track_scene_plans,
 )
 from rtw_drive.scoring.metrics import aggregate, open_loop
-from rtw_drive.scoring.passes import _extended_comfort, _history_comfort, _open_loop_into, _score_batch
+from rtw_drive.scoring.passes import extended_comfort_pass, history_comfort_pass, open_loop_into, score_batch
 from rtw_drive.scoring.route_lanes import DEFAULT_ROUTE_LANES, check_route_lanes
 from rtw_drive.scoring.tracking import N_STATE_FIELDS, track
 
@@ -66,7 +66,7 @@ def score_flat(
         (see :func:`score`)
     :return: every key of ``rtw_drive.METRIC_KEYS`` plus the extras, each an (N,) float array
     """
-    _check_on_invalid(on_invalid)
+    check_on_invalid(on_invalid)
     navsim_compat = _check_compat(navsim_compat)
     route_lanes = check_route_lanes(route_lanes)
     plans = np.asarray(plans, dtype=np.float64)
@@ -79,7 +79,7 @@ def score_flat(
         raise ValueError(
             f"scene_index values must be in [0, {len(scenes)}), got range [{scene_index.min()}, {scene_index.max()}]"
         )
-    plans, invalid = _sanitize(plans, on_invalid)
+    plans, invalid = sanitize(plans, on_invalid)
     used, cidx = np.unique(scene_index, return_inverse=True)
     caches = [get_cache(scenes[i], route_lanes) for i in used]
     refs = reference_progress(caches, used, references, len(scenes), navsim_compat)
@@ -94,23 +94,23 @@ def score_flat(
             gc.enable()
 
 
-def _human_table(batch: _Batch, cidx: np.ndarray, navsim_compat: bool) -> dict[str, np.ndarray]:
+def _human_table(batch: Batch, cidx: np.ndarray, navsim_compat: bool) -> dict[str, np.ndarray]:
     return {k: batch.take_variant(f"human:{k}", cidx, navsim_compat) for k in aggregate.FILTERED_KEYS}
 
 
-def _track(batch: _Batch, cidx: np.ndarray, plans: np.ndarray, navsim_compat: bool) -> tuple[np.ndarray, np.ndarray]:
+def _track(batch: Batch, cidx: np.ndarray, plans: np.ndarray, navsim_compat: bool) -> tuple[np.ndarray, np.ndarray]:
     poses = batch.take("pose", cidx)
     init = batch.take_variant("init", cidx, navsim_compat)
-    world = _to_world(poses[:, None, :], plans)
+    world = to_world(poses[:, None, :], plans)
     states = track(world, poses, init[:, 0], init[:, 1], init[:, 2], init[:, 3], navsim_compat=navsim_compat)
     return states, poses
 
 
-def _score_states_core(batch: _Batch, cidx: np.ndarray, states: np.ndarray, ec: np.ndarray, ec_available: np.ndarray,
+def _score_states_core(batch: Batch, cidx: np.ndarray, states: np.ndarray, ec: np.ndarray, ec_available: np.ndarray,
                        navsim_compat: bool, refs: tuple[np.ndarray, np.ndarray] | None = None,
                        ) -> dict[str, np.ndarray]:  # fmt: skip
-    raw = _score_batch(batch, cidx, states)
-    hc = _history_comfort(batch, cidx, states)
+    raw = score_batch(batch, cidx, states)
+    hc = history_comfort_pass(batch, cidx, states)
     if refs is None:  # the scenes' own PDM-Closed references; else given ones (cache.reference_progress)
         ref_p = batch.take_variant("ref_pdms", cidx, navsim_compat)
         ref_e = batch.take_variant("ref_epdms", cidx, navsim_compat)
@@ -127,11 +127,11 @@ def _score_core(caches: list[SceneCache], cidx: np.ndarray, plans: np.ndarray, i
     n = len(plans)
     if n == 0:
         return {k: np.zeros(0) for k in _empty_keys()}
-    batch = _get_batch(caches)
+    batch = get_batch(caches)
     states, poses = _track(batch, cidx, plans, navsim_compat)
-    ec, ec_available = _extended_comfort(batch, cidx, states, previous_plans, navsim_compat)
+    ec, ec_available = extended_comfort_pass(batch, cidx, states, previous_plans, navsim_compat)
     out = _score_states_core(batch, cidx, states, ec, ec_available, navsim_compat, refs)
-    _open_loop_into(out, batch, caches, cidx, plans, poses)
+    open_loop_into(out, batch, caches, cidx, plans, poses)
     _apply_invalid(out, invalid)
     return out
 
@@ -169,7 +169,7 @@ def score(
         ``ddc_v1_1``, ``comfort_v2``, ``epdms_unfiltered``, ``progress``, ``ec_available``, ``invalid``,
         per-convention open-loop keys), each (S, G), or (G,) for one scene
     """
-    _check_on_invalid(on_invalid)
+    check_on_invalid(on_invalid)
     check_route_lanes(route_lanes)
     if isinstance(scenes, Scene):
         plans = np.asarray(plans, dtype=np.float64)
@@ -268,14 +268,14 @@ def score_states(
     if states.ndim != 3 or states.shape[1] != N_STATES or states.shape[2] not in (4, N_STATE_FIELDS):
         raise ValueError(f"states must have shape (N, {N_STATES}, 4) or (N, {N_STATES}, {N_STATE_FIELDS}), got {states.shape}")
     if states.shape[2] == 4:
-        states = np.stack([_states_from_xyhv(s) for s in states]) if len(states) else np.zeros((0, N_STATES, N_STATE_FIELDS))
+        states = np.stack([states_from_xyhv(s) for s in states]) if len(states) else np.zeros((0, N_STATES, N_STATE_FIELDS))
     used, cidx = np.unique(np.asarray(scene_index), return_inverse=True)
     cidx = cidx.astype(np.int64).reshape(-1)
     caches = [get_cache(scenes[i], route_lanes) for i in used]
     n = len(states)
     if n == 0:
         return {}
-    batch = _get_batch(caches)
+    batch = get_batch(caches)
     return _score_states_core(batch, cidx, states, np.ones(n), np.zeros(n), navsim_compat)
 
 
@@ -289,7 +289,7 @@ class Scorer:
     """
 
     def __init__(self, on_invalid: str = "raise", navsim_compat: bool = True, route_lanes: str = DEFAULT_ROUTE_LANES) -> None:
-        _check_on_invalid(on_invalid)
+        check_on_invalid(on_invalid)
         self.on_invalid = on_invalid
         self.navsim_compat = _check_compat(navsim_compat)
         self.route_lanes = check_route_lanes(route_lanes)

@@ -1,5 +1,10 @@
-"""Input checks and batching: plan validation, the ego-to-world transform, and :class:`_Batch`, the per-call
-view of the scenes' caches (map masks and one flat agent table; the last few are kept).
+"""Input checks and batching: plan validation, the ego-to-world transform (:func:`to_world`), and :class:`Batch`,
+the per-call view of the scenes' caches (map masks, one flat agent table, the per-scene rows the passes read).
+
+The scoring modules import one way: :mod:`~rtw_drive.scoring.batch` (builds the batch from the caches) ->
+:mod:`~rtw_drive.scoring.passes` (scores tracked states against a batch) -> :mod:`~rtw_drive.scoring.cache` (builds
+a scene's cache, scoring its reference and human trajectories with the passes) -> :mod:`~rtw_drive.scoring.api`.
+This module knows a cache only by the attributes it reads (``SceneCache`` is imported for annotations only).
 """
 
 from __future__ import annotations
@@ -30,11 +35,25 @@ if TYPE_CHECKING:
 
 ON_INVALID = ("raise", "zero")
 
+#: The masks of a scene's :class:`~rtw_drive.scoring.geometry.MultiMask`, in this order (built by
+#: :mod:`~rtw_drive.scoring.cache`, read by :mod:`~rtw_drive.scoring.passes`).
+DRIVABLE, INTERSECTION, ON_ROUTE, NEAR_ROUTE = 0, 1, 2, 3
 
 DT = 0.1
 
+#: Per-scene cache attributes packed into one float row per scene (:meth:`Batch.take`): name, size.
+_ROW_FIELDS = ("pose", "start_progress", "human_plan", "human_ol_collide", "past_lon", "past_heading")
+#: Per-variant values packed into one float row per scene (:meth:`Batch.take_variant`).
+_VARIANT_FIELDS = ("init", "prev_init", "ref_pdms", "ref_epdms")
+_HUMAN_KEYS = ("nc", "dac", "ddc", "tlc", "ep", "ttc", "lk", "hc")
+#: Columns of the packed per-agent table: name, width (the (A, 41, 4) states and (A, 41) flags flattened).
+_AGENT_FIELDS = (
+    ("agent_xyhv", N_STATES * 4), ("agent_valid", N_STATES), ("agent_hl", 1), ("agent_hw", 1), ("agent_radius", 1),
+    ("agent_static", 1), ("agent_first_speed", 1), ("agent_contact_t0", 1), ("agent_bounds", 4),
+)  # fmt: skip
 
-def _states_from_xyhv(xyhv: np.ndarray) -> np.ndarray:
+
+def states_from_xyhv(xyhv: np.ndarray) -> np.ndarray:
     """(41, 9) states from (41, 4) x, y, heading, speed: acceleration, yaw rate and yaw acceleration by finite
     differences (for :func:`rtw_drive.scoring.api.score_states`)."""
     hs = np.asarray(xyhv, dtype=np.float64)
@@ -46,61 +65,124 @@ def _states_from_xyhv(xyhv: np.ndarray) -> np.ndarray:
     return out
 
 
-def _multi_lane(cache: SceneCache, states: np.ndarray) -> np.ndarray:
-    """For (K, >=3) rear-axle states: True where the ego is in several lanes at once (NAVSIM's rule: more than
-    one lane or lane-connector polygon strictly contains a footprint corner, and no polygon contains all four)."""
-    if not len(states):
-        return np.zeros(0, dtype=bool)
-    corners = shapely.points(ego_corners(states).reshape(-1, 2))
-    point, lane = cache.lane_tree.query(corners, predicate="within")
-    counts = np.zeros((len(states), len(cache.lane_tree.geometries)), dtype=np.int64)
-    np.add.at(counts, (point // 4, lane), 1)
-    return ((counts > 0).sum(axis=1) > 1) & ~(counts == 4).any(axis=1)
+def _packed(cache: SceneCache, key, build):
+    """A packed array of the cache, built once and kept in ``cache.packed`` (dropped with the cache's copies)."""
+    value = cache.packed.get(key)
+    if value is None:
+        value = build()
+        cache.packed[key] = value
+    return value
 
 
-class _Batch:
-    """The per-call view of the scenes involved: map masks and agents gathered across scenes."""
+def _row_layout(names, values) -> tuple[np.ndarray, dict[str, tuple[int, int, tuple, np.dtype]]]:
+    """One float row of the values, and where each lies in it (start, stop, shape, dtype)."""
+    arrays = [np.asarray(v) for v in values]
+    layout, at = {}, 0
+    for name, arr in zip(names, arrays, strict=True):
+        layout[name] = (at, at + arr.size, arr.shape, arr.dtype)
+        at += arr.size
+    return np.concatenate([a.astype(np.float64).ravel() for a in arrays]), layout
+
+
+def _scene_row(cache: SceneCache):
+    return _packed(cache, "row", lambda: _row_layout(_ROW_FIELDS, [getattr(cache, n) for n in _ROW_FIELDS]))
+
+
+def _variant_row(cache: SceneCache, navsim_compat: bool):
+    def build():
+        v = cache.variant(navsim_compat)
+        names = (*_VARIANT_FIELDS, *(f"human:{k}" for k in _HUMAN_KEYS))
+        return _row_layout(names, [*(getattr(v, n) for n in _VARIANT_FIELDS), *(v.human[k] for k in _HUMAN_KEYS)])
+
+    return _packed(cache, ("variant", bool(navsim_compat)), build)
+
+
+def _agent_table(cache: SceneCache) -> np.ndarray:
+    def build():
+        n = len(cache.agent_hl)
+        return np.concatenate([np.asarray(getattr(cache, name), dtype=np.float64).reshape(n, width)
+                               for name, width in _AGENT_FIELDS], axis=1)  # fmt: skip
+
+    return _packed(cache, "agents", build)
+
+
+def _unpack(table: np.ndarray, where: tuple, cidx: np.ndarray) -> np.ndarray:
+    lo, hi, shape, dtype = where
+    out = table[cidx, lo:hi].reshape(len(cidx), *shape)
+    return out if dtype == np.float64 else out.astype(dtype)
+
+
+class Batch:
+    """The per-call view of the scenes involved: map masks, agents gathered across scenes into one flat table, and
+    the per-scene values the passes read (gathered from rows packed once per cache, :meth:`take`).
+
+    :param caches: the scenes' caches; a plan's row ``cidx`` indexes this list
+    """
 
     def __init__(self, caches: list[SceneCache]) -> None:
         self.caches = caches
         self._stacked: dict = {}
         self._near_route: SegmentBank | None = None
+        self._lanes: tuple | None = None
+        self._red: tuple | None = None
+        n_s = len(caches)
         self.masks = MaskBank([c.masks for c in caches])
         self.routes = np.array([c.route for c in caches], dtype=object)
-        self.start_progress = np.array([c.start_progress for c in caches])
-        n_s = len(caches)
-        self.origin = np.array([c.pose[:2] for c in caches]).reshape(n_s, 2)
-        # agents: one flat table (global id = offset of the scene + local index) ...
+        # agents: one flat table (global id = offset of the scene + local index)
         counts = np.array([len(c.agent_hl) for c in caches], dtype=np.int64)
+        self.agent_count = counts
         self.agent_offset = np.concatenate([[0], np.cumsum(counts)[:-1]]) if n_s else np.zeros(0, dtype=np.int64)
         with_agents = [c for c in caches if len(c.agent_hl)]
-
-        def cat(attr: str, empty: np.ndarray) -> np.ndarray:
-            return np.concatenate([getattr(c, attr) for c in with_agents]) if with_agents else empty
-
-        self.xyhv = cat("agent_xyhv", np.zeros((0, N_STATES, 4)))
-        self.valid = cat("agent_valid", np.zeros((0, N_STATES), dtype=bool))
-        self.hl, self.hw = cat("agent_hl", np.zeros(0)), cat("agent_hw", np.zeros(0))
-        self.radius, self.static = cat("agent_radius", np.zeros(0)), cat("agent_static", np.zeros(0, dtype=bool))
+        width = sum(w for _, w in _AGENT_FIELDS)
+        table = np.concatenate([_agent_table(c) for c in with_agents]) if with_agents else np.zeros((0, width))
+        cols, at = {}, 0
+        for name, w in _AGENT_FIELDS:
+            cols[name] = table[:, at : at + w]
+            at += w
+        n_a = len(table)
+        self.xyhv = np.ascontiguousarray(cols["agent_xyhv"]).reshape(n_a, N_STATES, 4)
+        self.valid = cols["agent_valid"] != 0.0
+        self.hl, self.hw = np.ascontiguousarray(cols["agent_hl"][:, 0]), np.ascontiguousarray(cols["agent_hw"][:, 0])
+        self.radius = np.ascontiguousarray(cols["agent_radius"][:, 0])
+        self.static = cols["agent_static"][:, 0] != 0.0
         # speed when first present (NC's stopped test); touching the ego footprint at t = 0 (left out of EPDMS)
-        self.first_speed = cat("agent_first_speed", np.zeros(0))
-        self.contact_t0 = cat("agent_contact_t0", np.zeros(0, dtype=bool))
+        self.first_speed = np.ascontiguousarray(cols["agent_first_speed"][:, 0])
+        self.contact_t0 = cols["agent_contact_t0"][:, 0] != 0.0
+        self.bounds = np.ascontiguousarray(cols["agent_bounds"])  # (A, 4) swept bounds of the centres
         # float32 centres relative to each scene's ego pose, for the broad-phase distance tests only
-        rel = cat("agent_rel32", np.zeros((0, N_STATES, 2), dtype=np.float32))
+        rel = np.concatenate([c.agent_rel32 for c in with_agents]) if with_agents else np.zeros((0, N_STATES, 2), np.float32)
         self.ax, self.ay = np.ascontiguousarray(rel[..., 0]), np.ascontiguousarray(rel[..., 1])
-        # ... and small padded (S, A_max) arrays for the (plan, agent) broad phase
-        a = max([*counts.tolist(), 1])
-        self.pad_bounds = np.tile(np.array([np.inf, np.inf, -np.inf, -np.inf]), (n_s, a, 1))
-        self.pad_radius = np.zeros((n_s, a))
-        if with_agents:
-            rows = np.repeat(np.arange(n_s), counts)
-            cols = np.arange(counts.sum()) - np.repeat(self.agent_offset, counts)
-            self.pad_bounds[rows, cols] = cat("agent_bounds", np.zeros((0, 4)))
-            self.pad_radius[rows, cols] = self.radius
         self.n_agents = int(counts.sum())
+        self.origin = np.array([c.pose[:2] for c in caches]).reshape(n_s, 2)
+        self.start_progress = np.array([c.start_progress for c in caches])
+
+    def agents_of(self, cidx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Every (row, global agent id) of the rows' scenes, in row order then agent order."""
+        cnt = self.agent_count[cidx]
+        rows = np.repeat(np.arange(len(cidx)), cnt)
+        local = np.arange(len(rows)) - np.repeat(np.cumsum(cnt) - cnt, cnt)
+        return rows, self.agent_offset[cidx][rows] + local
+
+    def _rows(self, key, row_of) -> tuple[np.ndarray, dict] | None:
+        """The stacked packed rows of every scene, or None when the caches' layouts differ."""
+        hit = self._stacked.get(key)
+        if hit is None:
+            packed = [row_of(c) for c in self.caches]
+            layout = packed[0][1] if packed else {}
+            if any(p[1] != layout for p in packed):
+                return None
+            hit = (np.stack([p[0] for p in packed]) if packed else np.zeros((0, 0)), layout)
+            self._stacked[key] = hit
+        return hit
 
     def take(self, name: str, cidx: np.ndarray) -> np.ndarray:
-        """A per-scene cache attribute (stacked once per batch) for each plan."""
+        """A per-scene cache attribute for each plan (from the rows packed once per cache; other attributes are
+        stacked once per batch)."""
+        if name in _ROW_FIELDS:
+            rows = self._rows("row", _scene_row)
+            if rows is not None:
+                table, layout = rows
+                return _unpack(table, layout[name], cidx)
         arr = self._stacked.get(name)
         if arr is None:
             arr = np.stack([np.asarray(getattr(c, name)) for c in self.caches])
@@ -110,6 +192,9 @@ class _Batch:
     def take_variant(self, name: str, cidx: np.ndarray, navsim_compat: bool) -> np.ndarray:
         """An attribute of the scenes' :class:`~rtw_drive.scoring.cache.ScoringVariant` for each plan; ``human:<key>``
         gives the human trajectory's sub-score ``key`` (the human filter's input)."""
+        rows = self._rows(("variant", bool(navsim_compat)), lambda c: _variant_row(c, navsim_compat))
+        if rows is not None and name in rows[1]:
+            return _unpack(rows[0], rows[1][name], cidx)
         key = (name, bool(navsim_compat))
         arr = self._stacked.get(key)
         if arr is None:
@@ -128,25 +213,63 @@ class _Batch:
             self._near_route = SegmentBank([c.near_route for c in self.caches])
         return self._near_route
 
+    def _lane_table(self) -> tuple:
+        """Every scene's lane polygons in one flat array (prepared), their bounds, and each scene's offset and count."""
+        if self._lanes is None:
+            geoms = [np.asarray(c.lane_tree.geometries, dtype=object) for c in self.caches]
+            count = np.array([len(g) for g in geoms], dtype=np.int64)
+            polys = np.concatenate(geoms) if geoms else np.zeros(0, dtype=object)
+            shapely.prepare(polys)
+            bounds = shapely.bounds(polys) if len(polys) else np.zeros((0, 4))
+            self._lanes = (polys, bounds, np.concatenate([[0], np.cumsum(count)[:-1]]), count)
+        return self._lanes
+
+    def red_table(self) -> tuple:
+        """Every scene's red on-route connectors in flat arrays: polygons, bounds (R, 4), red steps (R, 41), and each
+        scene's offset and count."""
+        if self._red is None:
+            count = np.array([len(c.red_polys) for c in self.caches], dtype=np.int64)
+            with_red = [c for c in self.caches if c.red_polys]
+            polys = np.array([p for c in with_red for p in c.red_polys], dtype=object)
+            bounds = np.concatenate([c.red_bounds for c in with_red]) if with_red else np.zeros((0, 4))
+            steps = np.concatenate([c.red_steps for c in with_red]) if with_red else np.zeros((0, N_STATES), dtype=bool)
+            self._red = (polys, bounds, steps, np.concatenate([[0], np.cumsum(count)[:-1]]), count)
+        return self._red
+
     def multi_lane(self, cidx: np.ndarray, states: np.ndarray) -> np.ndarray:
-        out = np.zeros(len(cidx), dtype=bool)
-        for ci in np.unique(cidx):
-            sel = np.flatnonzero(cidx == ci)
-            out[sel] = _multi_lane(self.caches[ci], states[sel])
-        return out
+        """For (K,) rows and (K, >=3) rear-axle states: True where the ego is in several lanes at once (NAVSIM's rule:
+        more than one lane or lane-connector polygon strictly contains a footprint corner, and no polygon contains
+        all four), all scenes in one vectorised test."""
+        k = len(cidx)
+        if not k:
+            return np.zeros(0, dtype=bool)
+        polys, bounds, offset, count = self._lane_table()
+        corners = ego_corners(states).reshape(-1, 2)  # (4K, 2)
+        scene = np.repeat(cidx, 4)
+        cnt = count[scene]
+        point = np.repeat(np.arange(4 * k), cnt)
+        local = np.arange(len(point)) - np.repeat(np.cumsum(cnt) - cnt, cnt)
+        lane = offset[scene][point] + local
+        px, py, b = corners[point, 0], corners[point, 1], bounds[lane]
+        near = (px >= b[:, 0]) & (px <= b[:, 2]) & (py >= b[:, 1]) & (py <= b[:, 3])
+        point, local, lane = point[near], local[near], lane[near]
+        inside = shapely.contains_xy(polys[lane], corners[point, 0], corners[point, 1])
+        counts = np.zeros((k, int(count.max(initial=0)) or 1), dtype=np.int64)
+        np.add.at(counts, (point[inside] // 4, local[inside]), 1)
+        return ((counts > 0).sum(axis=1) > 1) & ~(counts == 4).any(axis=1)
 
 
-_BATCHES: OrderedDict[tuple[int, ...], _Batch] = OrderedDict()
+_BATCHES: OrderedDict[tuple[int, ...], Batch] = OrderedDict()
 _BATCH_LRU = 2
 
 
-def _get_batch(caches: list[SceneCache]) -> _Batch:
+def get_batch(caches: list[SceneCache]) -> Batch:
     """The gathered view of these caches; the last few are kept, since callers often score the same scenes again
     (a group of plans per scene, replays, evaluation sweeps). The batch holds the caches, so ids stay unique."""
     key = tuple(id(c) for c in caches)
     batch = _BATCHES.get(key)
     if batch is None:
-        batch = _Batch(caches)
+        batch = Batch(caches)
         _BATCHES[key] = batch
         while len(_BATCHES) > _BATCH_LRU:
             _BATCHES.popitem(last=False)
@@ -155,7 +278,13 @@ def _get_batch(caches: list[SceneCache]) -> _Batch:
     return batch
 
 
-def _to_world(pose: np.ndarray, plans: np.ndarray) -> np.ndarray:
+def clear_batches() -> None:
+    """Forget the kept batches (benchmarks time the per-call view fresh)."""
+    _BATCHES.clear()
+
+
+def to_world(pose: np.ndarray, plans: np.ndarray) -> np.ndarray:
+    """Ego-frame (..., 3) poses to the world frame of ``pose`` (broadcast against them)."""
     pose = np.asarray(pose, dtype=np.float64)
     c, s = np.cos(pose[..., 2]), np.sin(pose[..., 2])
     x = pose[..., 0] + c * plans[..., 0] - s * plans[..., 1]
@@ -163,12 +292,12 @@ def _to_world(pose: np.ndarray, plans: np.ndarray) -> np.ndarray:
     return np.stack([x, y, wrap_angle(plans[..., 2] + pose[..., 2])], axis=-1)
 
 
-def _check_on_invalid(on_invalid: str) -> None:
+def check_on_invalid(on_invalid: str) -> None:
     if on_invalid not in ON_INVALID:
         raise ValueError(f"on_invalid must be one of {list(ON_INVALID)}, got {on_invalid!r}")
 
 
-def _sanitize(plans: np.ndarray, on_invalid: str, name: str = "plans") -> tuple[np.ndarray, np.ndarray]:
+def sanitize(plans: np.ndarray, on_invalid: str, name: str = "plans") -> tuple[np.ndarray, np.ndarray]:
     finite = np.isfinite(plans).all(axis=(1, 2))
     if not finite.all():
         if on_invalid == "raise":

@@ -18,7 +18,7 @@ import shapely
 
 from rtw_drive.scenes.scene import LIGHT_RED, N_PLAN, N_STATES, Agent, Scene, TrafficLight
 from rtw_drive.scoring.aggregation import epdms_multiplier, pdms_multiplier
-from rtw_drive.scoring.batch import _Batch, _to_world
+from rtw_drive.scoring.batch import ON_ROUTE, Batch, to_world
 from rtw_drive.scoring.geometry import (
     EGO_HALF_LENGTH,
     EGO_HALF_WIDTH,
@@ -32,7 +32,7 @@ from rtw_drive.scoring.geometry import (
     polygons_mask,
 )
 from rtw_drive.scoring.metrics import comfort, lane_keeping
-from rtw_drive.scoring.passes import _ON_ROUTE, _open_loop_collisions, score_tracked
+from rtw_drive.scoring.passes import open_loop_collisions, score_tracked
 from rtw_drive.scoring.pdm_closed import PDMClosedReference, SelectionMap, check_references, pdm_closed_reference
 from rtw_drive.scoring.route_lanes import DEFAULT_ROUTE_LANES, check_route_lanes
 from rtw_drive.scoring.route_lanes import on_route_lane_ids as _on_route_ids
@@ -63,7 +63,7 @@ class SceneCache:
     speed: float
     accel: float
     yaw_rate: float
-    masks: MultiMask  # drivable, intersection, on-route lanes, near the route centreline (passes._DRIVABLE, ...)
+    masks: MultiMask  # drivable, intersection, on-route lanes, near the route centreline (batch.DRIVABLE, ...)
     near_route: SegmentIndex
     lane_tree: shapely.STRtree
     route: shapely.LineString
@@ -91,6 +91,7 @@ class SceneCache:
     route_ids: tuple[int, ...] = ()  # those on-route lane ids, in the order PDM-Closed's starting lane reads
     variants: dict = field(default_factory=dict, repr=False)
     given_references: dict = field(default_factory=dict, repr=False)  # see given_reference
+    packed: dict = field(default_factory=dict, repr=False)  # rows packed for batching (rtw_drive.scoring.batch)
     build_seconds: float = 0.0
 
     def variant(self, navsim_compat: bool = True) -> ScoringVariant:
@@ -249,8 +250,9 @@ def build_cache(scene: Scene, route_lanes: str = DEFAULT_ROUTE_LANES) -> SceneCa
         route_ids=route_ids,
         **_agent_arrays(scene.agents, pose),
     )
-    cache.human_ol_collide = _open_loop_collisions(_Batch([cache]), np.zeros(1, dtype=np.int64), cache.human_plan[None],
-                                                   cache.pose[None])[0]  # fmt: skip
+    cache.human_ol_collide = open_loop_collisions(Batch([cache]), np.zeros(1, dtype=np.int64), cache.human_plan[None],
+                                                  cache.pose[None])[0]  # fmt: skip
+    cache.packed.clear()  # packed before the human plan's collisions were known
     cache.build_seconds = time.perf_counter() - t0
     return cache
 
@@ -266,10 +268,11 @@ def _with_route_lanes(base: SceneCache, route_lanes: str) -> SceneCache:
     else:
         lane_polys = list(base.lane_tree.geometries)
         mask = _on_route_mask(scene, lane_polys, route_ids, _region_bounds(scene))
-        masks = base.masks.with_mask(_ON_ROUTE, mask)
+        masks = base.masks.with_mask(ON_ROUTE, mask)
         red = _red_connectors(scene, scene.traffic_lights, route_ids)
     out = dataclasses.replace(base, masks=masks, red_polys=red[0], red_bounds=red[1], red_steps=red[2],
-                              route_lanes=route_lanes, route_ids=route_ids, variants={}, given_references={})  # fmt: skip
+                              route_lanes=route_lanes, route_ids=route_ids, variants={}, given_references={},
+                              packed={})  # fmt: skip
     out.build_seconds = time.perf_counter() - t0
     return out
 
@@ -284,7 +287,8 @@ def cache_with_agents(
     sharing its map (for scoring against a forecast of the scene, as PDM-Closed's selection does); never stored
     on the scene."""
     base = get_cache(scene, route_lanes)
-    changes: dict = dict(_agent_arrays(list(agents), base.pose), variants={}, given_references={}, build_seconds=0.0)
+    changes: dict = dict(_agent_arrays(list(agents), base.pose), variants={}, given_references={}, packed={},
+                         build_seconds=0.0)  # fmt: skip
     if traffic_lights is not None:
         red = _red_connectors(scene, list(traffic_lights), base.route_ids)
         changes.update(zip(("red_polys", "red_bounds", "red_steps"), red, strict=True))
@@ -319,7 +323,7 @@ def track_scene_plans(cache: SceneCache, plans: np.ndarray, navsim_compat: bool 
     plans = np.asarray(plans, dtype=np.float64)
     init = initial_state(cache, navsim_compat)
     n = len(plans)
-    world = _to_world(cache.pose[None, None, :], plans)
+    world = to_world(cache.pose[None, None, :], plans)
     return track(world, cache.pose, *(np.full(n, v) for v in init), navsim_compat=navsim_compat)
 
 

@@ -243,6 +243,8 @@ class GridMask:
     ) -> None:
         shapely.prepare(region)
         self.region = region
+        #: the polygons a point must be strictly inside one of, where the exact predicate is that (polygons_mask)
+        self.polygons: list | None = None
         self._exact = exact if exact is not None else (lambda x, y: shapely.contains_xy(region, x, y))
         xmin, ymin, xmax, ymax = bounds
         width, height = max(xmax - xmin, cell), max(ymax - ymin, cell)
@@ -319,7 +321,9 @@ def polygons_mask(polygons: list[shapely.Geometry], bounds: tuple[float, float, 
         return out
 
     region = shapely.union_all(polys) if polys else shapely.Polygon()
-    return GridMask(region, bounds, cell=cell, exact=exact, boundary=boundary)
+    mask = GridMask(region, bounds, cell=cell, exact=exact, boundary=boundary)
+    mask.polygons = polys
+    return mask
 
 
 class SegmentIndex:
@@ -488,6 +492,7 @@ class MultiMask:
         # only the exact predicates are kept, so that the per-mask rasters are freed once combined
         self.exact = [m._exact for m in masks]
         self.regions = [m.region for m in masks]
+        self.polygons = [m.polygons for m in masks]  # per mask: its polygons (polygons_mask) or None
         self.x0, self.y0, self.cell, self.nx, self.ny = first.x0, first.y0, first.cell, first.nx, first.ny
         self.labels = sum(m.labels.astype(np.int16) * 3**j for j, m in enumerate(masks)).astype(np.uint8)
         self.outside_code = sum(MASK_MIXED * 3**j for j in range(len(masks)))
@@ -500,8 +505,8 @@ class MultiMask:
             raise ValueError(f"which must be in [0, {len(self.exact)}), got {which}")
         out = object.__new__(MultiMask)
         out.__dict__.update(self.__dict__)
-        out.exact, out.regions = list(self.exact), list(self.regions)
-        out.exact[which], out.regions[which] = mask._exact, mask.region
+        out.exact, out.regions, out.polygons = list(self.exact), list(self.regions), list(self.polygons)
+        out.exact[which], out.regions[which], out.polygons[which] = mask._exact, mask.region, mask.polygons
         digit = 3**which
         labels = self.labels.astype(np.int16)
         out.labels = (labels - (labels // digit) % 3 * digit + mask.labels.astype(np.int16) * digit).astype(np.uint8)
@@ -522,6 +527,22 @@ class MaskBank:
         self.nx = np.array([m.nx for m in masks])
         self.ny = np.array([m.ny for m in masks])
         self.outside_code = masks[0].outside_code if masks else 0
+        self._polygon_tables: dict[int, tuple | None] = {}
+
+    def _polygon_table(self, which: int) -> tuple | None:
+        """Predicate ``which`` of every scene as one flat array of prepared polygons, their bounds and each scene's
+        offset and count; None when a scene's predicate is not "strictly inside one of these polygons"."""
+        if which not in self._polygon_tables:
+            lists = [getattr(m, "polygons", None) for m in self.masks]
+            lists = [None if p is None else p[which] for p in lists]
+            if any(p is None for p in lists):
+                self._polygon_tables[which] = None
+            else:
+                count = np.array([len(p) for p in lists], dtype=np.int64)
+                polys = np.array([g for p in lists for g in p], dtype=object)
+                bounds = shapely.bounds(polys) if len(polys) else np.zeros((0, 4))
+                self._polygon_tables[which] = (polys, bounds, np.concatenate([[0], np.cumsum(count)[:-1]]), count)
+        return self._polygon_tables[which]
 
     def codes(self, idx: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         """Raster codes of the points; ``idx`` broadcasts against x and y (e.g. (N, 1) for (N, T) points),
@@ -551,9 +572,29 @@ class MaskBank:
             sidx = np.ravel(np.broadcast_to(idx, shape))[slow]
             xs = np.ravel(np.broadcast_to(x, shape))[slow]
             ys = np.ravel(np.broadcast_to(y, shape))[slow]
+            table = self._polygon_table(which)
+            if table is not None:
+                out[slow] = _inside_any(table, sidx, xs, ys)
+                return out.reshape(shape)
             order = np.argsort(sidx, kind="stable")
             bounds = np.flatnonzero(np.diff(sidx[order])) + 1
             for grp in np.split(order, bounds):
                 m = sidx[grp[0]]
                 out[slow[grp]] = self.masks[m].exact[which](xs[grp], ys[grp])
         return out.reshape(shape)
+
+
+def _inside_any(table: tuple, sidx: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Whether each point is strictly inside at least one polygon of its scene (``table`` from
+    :meth:`MaskBank._polygon_table`): the polygons whose bounds hold the point, tested in one vectorised call."""
+    polys, bounds, offset, count = table
+    cnt = count[sidx]
+    q = np.repeat(np.arange(len(sidx)), cnt)
+    pid = offset[sidx][q] + np.arange(len(q)) - np.repeat(np.cumsum(cnt) - cnt, cnt)
+    b, px, py = bounds[pid], x[q], y[q]
+    near = (px >= b[:, 0]) & (px <= b[:, 2]) & (py >= b[:, 1]) & (py <= b[:, 3])
+    q, pid = q[near], pid[near]
+    out = np.zeros(len(sidx), dtype=bool)
+    if len(q):
+        out[q[shapely.contains_xy(polys[pid], x[q], y[q])]] = True
+    return out

@@ -6,8 +6,11 @@ Every pass computes NAVSIM v1.1's (PDMS) and v2's (EPDMS) variant from one set o
 in which agents take part (v2 drops those whose box touches the ego footprint at t = 0) and in TTC's last
 tested step (4.0 s and 3.1 s).
 
+:func:`score_batch` scores tracked states against a :class:`~rtw_drive.scoring.batch.Batch` (built by
+:mod:`~rtw_drive.scoring.batch`; this module never builds one from scenes, only from a cache it is handed);
 :func:`score_tracked` is the entry point for tracked states of one scene (or of a modified copy of its cache,
-:func:`rtw_drive.scoring.cache.cache_with_agents`), as PDM-Closed's selection uses it.
+:func:`rtw_drive.scoring.cache.cache_with_agents`), as the cache's reference and human scores and PDM-Closed's
+selection use it.
 """
 
 from __future__ import annotations
@@ -21,7 +24,7 @@ import shapely
 from rtw_drive.scenes.scene import N_PLAN, N_STATES, PLAN_STEP
 from rtw_drive.scenes.vehicle import EGO_FRONT
 from rtw_drive.scoring.aggregation import CONVENTIONS
-from rtw_drive.scoring.batch import DT, _Batch, _to_world
+from rtw_drive.scoring.batch import DRIVABLE, DT, INTERSECTION, NEAR_ROUTE, ON_ROUTE, Batch, to_world
 from rtw_drive.scoring.geometry import (
     EGO_HALF_LENGTH,
     EGO_HALF_WIDTH,
@@ -50,9 +53,7 @@ from rtw_drive.scoring.tracking import ACCEL, HEADING, SPEED, YAW_ACCEL, YAW_RAT
 if TYPE_CHECKING:
     from rtw_drive.scoring.cache import SceneCache
 
-#: Masks of a scene's :class:`~rtw_drive.scoring.geometry.MultiMask`, in this order.
-_DRIVABLE, _INTERSECTION, _ON_ROUTE, _NEAR_ROUTE = 0, 1, 2, 3
-#: Raw keys of :func:`_score_batch`.
+#: Raw keys of :func:`score_batch`.
 RAW_KEYS = ("nc", "nc_epdms", "dac", "ddc", "ddc_v1_1", "tlc", "ttc", "ttc_epdms", "lk", "progress", "comfort", "comfort_v2")
 
 
@@ -64,16 +65,19 @@ class _Geo:
     in_inter: np.ndarray  # (N, T) box centre strictly inside an intersection polygon
 
 
-def _agent_pairs(batch: _Batch, cidx: np.ndarray, centers: np.ndarray, speeds: np.ndarray, lookahead: float):
-    """(plan, agent) pairs whose swept bounds come close enough to matter (broad phase)."""
+def _agent_pairs(batch: Batch, cidx: np.ndarray, centers: np.ndarray, speeds: np.ndarray, lookahead: float):
+    """(plan, agent) pairs whose swept bounds come close enough to matter (broad phase): plan rows and global agent
+    ids, in plan order then agent order."""
     reach = EGO_RADIUS + np.max(np.abs(speeds), axis=1) * lookahead
     lo = centers.min(axis=1) - reach[:, None]
     hi = centers.max(axis=1) + reach[:, None]
-    b = batch.pad_bounds[cidx]  # (N, A, 4)
-    r = batch.pad_radius[cidx]
-    near = (lo[:, None, 0] <= b[..., 2] + r) & (hi[:, None, 0] >= b[..., 0] - r)
-    near &= (lo[:, None, 1] <= b[..., 3] + r) & (hi[:, None, 1] >= b[..., 1] - r)
-    return np.nonzero(near)
+    pi, gid = batch.agents_of(cidx)
+    b = batch.bounds[gid]  # (P, 4)
+    r = batch.radius[gid]
+    lo, hi = lo[pi], hi[pi]
+    near = (lo[:, 0] <= b[:, 2] + r) & (hi[:, 0] >= b[:, 0] - r)
+    near &= (lo[:, 1] <= b[:, 3] + r) & (hi[:, 1] >= b[:, 1] - r)
+    return pi[near], gid[near]
 
 
 @dataclass
@@ -92,11 +96,10 @@ class _Pairs:
     d2: np.ndarray  # (P, T) squared centre distance at the same step
 
 
-def _gather_pairs(batch: _Batch, cidx: np.ndarray, states: np.ndarray, centers: np.ndarray) -> _Pairs:
+def _gather_pairs(batch: Batch, cidx: np.ndarray, states: np.ndarray, centers: np.ndarray) -> _Pairs:
     horizon = max(ttc.PROJECTION_STEPS) * DT
-    pi, ai = _agent_pairs(batch, cidx, centers, states[..., SPEED], horizon)
+    pi, gid = _agent_pairs(batch, cidx, centers, states[..., SPEED], horizon)
     sc = cidx[pi]
-    gid = batch.agent_offset[sc] + ai
     rel = (centers - batch.origin[cidx][:, None, :]).astype(np.float32)
     ex, ey = rel[pi, :, 0], rel[pi, :, 1]
     ax, ay = batch.ax[gid], batch.ay[gid]
@@ -119,7 +122,7 @@ def _gather_pairs(batch: _Batch, cidx: np.ndarray, states: np.ndarray, centers: 
 _CULL_MARGIN = 0.05
 
 
-def _overlaps(batch: _Batch, pairs: _Pairs, states: np.ndarray, centers: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _overlaps(batch: Batch, pairs: _Pairs, states: np.ndarray, centers: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(pair, step) of every overlap of the ego footprint and an agent box at the same step (touching included):
     NC's contacts, and TTC's hits of the 0 s projection."""
     if not len(pairs.plan):
@@ -133,7 +136,7 @@ def _overlaps(batch: _Batch, pairs: _Pairs, states: np.ndarray, centers: np.ndar
 
 
 def _contacts(
-    batch: _Batch, pairs: _Pairs, states: np.ndarray, geo: _Geo, overlaps: tuple[np.ndarray, np.ndarray]
+    batch: Batch, pairs: _Pairs, states: np.ndarray, geo: _Geo, overlaps: tuple[np.ndarray, np.ndarray]
 ) -> tuple[np.ndarray, np.ndarray]:
     """NC per plan: (PDMS: every agent, EPDMS: without the agents touching the ego at t = 0)."""
     n = states.shape[0]
@@ -161,7 +164,7 @@ def _contacts(
 
 
 def _ttc(
-    batch: _Batch,
+    batch: Batch,
     pairs: _Pairs,
     cidx: np.ndarray,
     states: np.ndarray,
@@ -221,7 +224,7 @@ def _ttc(
         # rear axle strictly inside an intersection polygon (lane connectors do not count), or several lanes
         st = states[i[lazy], t[lazy]]
         sc = cidx[i[lazy]]
-        f = batch.masks.contains(sc, st[:, 0], st[:, 1], which=_INTERSECTION)
+        f = batch.masks.contains(sc, st[:, 0], st[:, 1], which=INTERSECTION)
         if not f.all():
             f[~f] = batch.multi_lane(sc[~f], st[~f])
         flag[lazy] = f
@@ -233,39 +236,42 @@ def _ttc(
     return ttc.time_to_collision(n, i[keep], violation[keep]), ttc.time_to_collision(n, i[keep_e], violation[keep_e])
 
 
-def _red_light(batch: _Batch, cidx: np.ndarray, states: np.ndarray, centers: np.ndarray) -> np.ndarray:
-    """(N, T) True where the footprint overlaps a red on-route connector."""
+def _red_light(batch: Batch, cidx: np.ndarray, states: np.ndarray, centers: np.ndarray) -> np.ndarray:
+    """(N, T) True where the footprint overlaps a red on-route connector (all scenes' connectors in one test)."""
     out = np.zeros(centers.shape[:2], dtype=bool)
-    for ci, cache in enumerate(batch.caches):
-        if not cache.red_polys:
-            continue
-        rows = np.flatnonzero(cidx == ci)
-        if not len(rows):
-            continue
-        cen = centers[rows]
-        for poly, b, red in zip(cache.red_polys, cache.red_bounds, cache.red_steps, strict=True):
-            cand = red[None, :] & (cen[..., 0] >= b[0] - EGO_RADIUS) & (cen[..., 0] <= b[2] + EGO_RADIUS)
-            cand &= (cen[..., 1] >= b[1] - EGO_RADIUS) & (cen[..., 1] <= b[3] + EGO_RADIUS)
-            i, t = np.nonzero(cand)
-            if len(i):
-                hit = shapely.intersects(poly, shapely.polygons(ego_corners(states[rows[i], t])))
-                out[rows[i[hit]], t[hit]] = True
+    polys, bounds, steps, offset, count = batch.red_table()
+    if not len(polys):
+        return out
+    cnt = count[cidx]
+    plan = np.repeat(np.arange(len(cidx)), cnt)
+    if not len(plan):
+        return out
+    red = offset[cidx][plan] + np.arange(len(plan)) - np.repeat(np.cumsum(cnt) - cnt, cnt)
+    b = bounds[red]
+    cen = centers[plan]  # (P, T, 2)
+    cand = steps[red] & (cen[..., 0] >= b[:, None, 0] - EGO_RADIUS) & (cen[..., 0] <= b[:, None, 2] + EGO_RADIUS)
+    cand &= (cen[..., 1] >= b[:, None, 1] - EGO_RADIUS) & (cen[..., 1] <= b[:, None, 3] + EGO_RADIUS)
+    p, t = np.nonzero(cand)
+    if len(p):
+        i = plan[p]
+        hit = shapely.intersects(polys[red[p]], shapely.polygons(ego_corners(states[i, t])))
+        out[i[hit], t[hit]] = True
     return out
 
 
-def _score_batch(batch: _Batch, cidx: np.ndarray, states: np.ndarray) -> dict[str, np.ndarray]:
+def score_batch(batch: Batch, cidx: np.ndarray, states: np.ndarray) -> dict[str, np.ndarray]:
     """Raw sub-scores (:data:`RAW_KEYS`, no EP) of tracked states (N, 41, 9); ``cidx`` indexes ``batch.caches``."""
     centers = ego_box_centers(states)
     corners = ego_corners(states)
-    inside = batch.masks.contains(cidx[:, None, None], corners[..., 0], corners[..., 1], which=_DRIVABLE)
+    inside = batch.masks.contains(cidx[:, None, None], corners[..., 0], corners[..., 1], which=DRIVABLE)
     codes = batch.masks.codes(cidx[:, None], centers[..., 0], centers[..., 1])
-    in_inter = batch.masks.contains(cidx[:, None], centers[..., 0], centers[..., 1], which=_INTERSECTION, codes=codes)
+    in_inter = batch.masks.contains(cidx[:, None], centers[..., 0], centers[..., 1], which=INTERSECTION, codes=codes)
     geo = _Geo(off_road=drivable.off_drivable_steps(inside), in_inter=in_inter)
     pairs = _gather_pairs(batch, cidx, states, centers)
     out = {"dac": drivable.drivable_area_compliance(geo.off_road)}
     overlaps = _overlaps(batch, pairs, states, centers)
     out["nc"], out["nc_epdms"] = _contacts(batch, pairs, states, geo, overlaps)
-    on_route = batch.masks.contains(cidx[:, None], centers[..., 0], centers[..., 1], which=_ON_ROUTE, codes=codes)
+    on_route = batch.masks.contains(cidx[:, None], centers[..., 0], centers[..., 1], which=ON_ROUTE, codes=codes)
     out["ddc"] = direction.driving_direction_compliance(direction.oncoming_distance(centers, ~on_route & ~in_inter))
     out["ddc_v1_1"] = direction.driving_direction_compliance(direction.oncoming_distance(centers, ~on_route))
     out["tlc"] = traffic_light.traffic_light_compliance(_red_light(batch, cidx, states, centers))
@@ -281,12 +287,12 @@ def _score_batch(batch: _Batch, cidx: np.ndarray, states: np.ndarray) -> dict[st
 _LK_PROBES = np.arange(0, N_STATES, 10)
 
 
-def _lane_keeping(batch: _Batch, cidx: np.ndarray, centers: np.ndarray, codes: np.ndarray, geo: _Geo) -> np.ndarray:
+def _lane_keeping(batch: Batch, cidx: np.ndarray, centers: np.ndarray, codes: np.ndarray, geo: _Geo) -> np.ndarray:
     """LK per plan. The raster codes answer the centres far from the route centreline; the 1 m band around it is
     all boundary cells, whose centres take the exact segment test. A plan whose centre is near the line and
     outside intersections at every 10th step cannot stay far for 20 counted steps (LK = 1) and is not tested
     further; only the others are tested at every step."""
-    lab = (codes // 3**_NEAR_ROUTE) % 3
+    lab = (codes // 3**NEAR_ROUTE) % 3
     near = lab == MASK_IN
     mixed = lab == MASK_MIXED
 
@@ -311,7 +317,7 @@ def _comfort(states: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return c1.astype(np.float64), c2.astype(np.float64)
 
 
-def _history_comfort(batch: _Batch, cidx: np.ndarray, states: np.ndarray) -> np.ndarray:
+def history_comfort_pass(batch: Batch, cidx: np.ndarray, states: np.ndarray) -> np.ndarray:
     """HC per plan: C2 on the scene's 14 past states followed by the 41 tracked ones."""
     return comfort.history_comfort(
         batch.take("past_lon", cidx),
@@ -321,11 +327,6 @@ def _history_comfort(batch: _Batch, cidx: np.ndarray, states: np.ndarray) -> np.
         states[..., YAW_RATE],
         states[..., YAW_ACCEL],
     )
-
-
-def _score_group(cache: SceneCache, states: np.ndarray) -> dict[str, np.ndarray]:
-    """Raw sub-scores of one scene's tracked states."""
-    return _score_batch(_Batch([cache]), np.zeros(len(states), dtype=np.int64), states)
 
 
 def score_tracked(cache: SceneCache, states: np.ndarray, history: bool = True) -> dict[str, np.ndarray]:
@@ -339,27 +340,25 @@ def score_tracked(cache: SceneCache, states: np.ndarray, history: bool = True) -
         rule, ``ddc_v1_1``: v1.1's reported one; ``comfort``: C, ``comfort_v2``: C2; ``progress`` in m) and ``hc``
     """
     states = np.asarray(states, dtype=np.float64)
-    batch = _Batch([cache])
+    batch = Batch([cache])
     cidx = np.zeros(len(states), dtype=np.int64)
-    out = _score_batch(batch, cidx, states)
-    out["hc"] = _history_comfort(batch, cidx, states) if history else np.ones(len(states))
+    out = score_batch(batch, cidx, states)
+    out["hc"] = history_comfort_pass(batch, cidx, states) if history else np.ones(len(states))
     return out
 
 
-def _open_loop_collisions(batch: _Batch, cidx: np.ndarray, plans_ego: np.ndarray, poses: np.ndarray) -> np.ndarray:
+def open_loop_collisions(batch: Batch, cidx: np.ndarray, plans_ego: np.ndarray, poses: np.ndarray) -> np.ndarray:
     """(N, 8) raw-plan footprint overlaps an agent box at the waypoint time (plans in their ego frames)."""
     n = len(plans_ego)
     out = np.zeros((n, N_PLAN), dtype=bool)
     if n == 0:
         return out
     steps = np.arange(1, N_PLAN + 1) * PLAN_STEP
-    world = _to_world(poses[:, None, :], plans_ego)
+    world = to_world(poses[:, None, :], plans_ego)
     c = ego_box_centers(world)  # (N, 8, 2)
-    pi, ai = _agent_pairs(batch, cidx, c, np.zeros((n, 1)), 0.0)
+    pi, gid = _agent_pairs(batch, cidx, c, np.zeros((n, 1)), 0.0)
     if not len(pi):
         return out
-    sc = cidx[pi]
-    gid = batch.agent_offset[sc] + ai
     ag = batch.xyhv[gid][:, steps]  # (P, 8, 4)
     reach = EGO_RADIUS + batch.radius[gid][:, None]
     cp = c[pi]
@@ -374,8 +373,8 @@ def _open_loop_collisions(batch: _Batch, cidx: np.ndarray, plans_ego: np.ndarray
     return out
 
 
-def _extended_comfort(
-    batch: _Batch, cidx: np.ndarray, states: np.ndarray, previous_plans: np.ndarray | None, navsim_compat: bool
+def extended_comfort_pass(
+    batch: Batch, cidx: np.ndarray, states: np.ndarray, previous_plans: np.ndarray | None, navsim_compat: bool
 ) -> tuple[np.ndarray, np.ndarray]:
     """EC and ``ec_available`` per plan; ``previous_plans`` rows with NaN mean "no earlier plan"."""
     n = len(cidx)
@@ -391,7 +390,7 @@ def _extended_comfort(
         return ec, available
     rows = np.flatnonzero(ok)
     ps = batch.take_variant("prev_init", cidx[rows], navsim_compat)  # pose (3), speed, accel, yaw rate, steering
-    world = _to_world(ps[:, None, :3], prev[rows])
+    world = to_world(ps[:, None, :3], prev[rows])
     pst = track(world, ps[:, :3], ps[:, 3], ps[:, 4], ps[:, 5], ps[:, 6], navsim_compat=navsim_compat)
     cur = states[rows]
     ec[rows] = extended_comfort.extended_comfort(cur[..., ACCEL], cur[..., HEADING], pst[..., ACCEL], pst[..., HEADING])
@@ -399,10 +398,10 @@ def _extended_comfort(
     return ec, available
 
 
-def _open_loop_into(out, batch, caches, cidx, plans, poses) -> None:
+def open_loop_into(out, batch, caches, cidx, plans, poses) -> None:
     human_plans = batch.take("human_plan", cidx)
     out["endpoint_l1"] = endpoint.endpoint_l1(plans, human_plans)
-    collide = _open_loop_collisions(batch, cidx, plans, poses)
+    collide = open_loop_collisions(batch, cidx, plans, poses)
     human_collide = batch.take("human_ol_collide", cidx)
     for conv in CONVENTIONS:
         l2 = open_loop.l2_errors(plans[..., :2], human_plans[..., :2], conv)
