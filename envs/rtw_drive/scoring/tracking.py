@@ -221,28 +221,38 @@ def _lateral_from_sums(lat: np.ndarray, head: np.ndarray, steer: np.ndarray, v: 
     w = _LAT
     dt, wb = DT, EGO_WHEELBASE
     m0, m1, mc1, mc2, mc3 = sums
+    adt = acc * dt
     va = v * acc * dt
-    aa = (acc * dt) ** 2
+    aa = adt * adt
     vv = v * v
-    sum_vdt = dt * (v * w["k0"] + acc * dt * w["k1"])
+    sum_vdt = dt * (v * w["k0"] + adt * w["k1"])
     sum_vw = dt**2 * (vv * w["c1"] + va * w["c2"] + aa * w["c3"])
     sum_vwk = dt**2 * (vv * mc1 + va * mc2 + aa * mc3)
-    sum_vk = dt * (v * m0 + acc * dt * m1)
+    sum_vk = dt * (v * m0 + adt * m1)
     st_l = steer / wb
     e = lat + head * sum_vdt + st_l * sum_vw - sum_vwk
     he = head + st_l * sum_vdt - sum_vk
-    bh = dt**2 / wb * (v * w["k1"] + acc * dt * w["k2"])
+    bh = dt**2 / wb * (v * w["k1"] + adt * w["k2"])
     be = dt**3 / wb * (vv * w["d1"] + va * w["d2"] + aa * w["d3"])
-    he = fast_wrap(he)
+    he = _wrap_small(he)
     q0, q1, q2 = Q_LATERAL
-    num = q0 * be * e + q1 * bh * he
-    den = q0 * be * be + q1 * bh * bh
+    # (a weight of 1 multiplies exactly: skipped)
+    qbe = be if q0 == 1.0 else q0 * be
+    num = qbe * e + q1 * bh * he
+    den = qbe * be + q1 * bh * bh
     if q2 != 0.0:  # the steering-angle cost (0 in nuPlan's tracker: its terms add exact zeros)
         bs = dt * TRACKING_HORIZON
         num = num + q2 * bs * fast_wrap(steer)
         den = den + q2 * bs * bs
     den = den + R_LATERAL
     return -num / den
+
+
+def _wrap_small(angle: np.ndarray) -> np.ndarray:
+    """:func:`fast_wrap`, skipped where every angle is within +-3 rad (where the wrap is exactly the identity)."""
+    if angle.size and float(np.max(np.abs(angle))) < 3.0:
+        return angle
+    return fast_wrap(angle)
 
 
 def track_reference(
@@ -300,11 +310,12 @@ def track_reference(
     stop_ref_all = v_ref_all <= STOPPING_VELOCITY
     any_stop_ref = stop_ref_all.any(axis=1)
     step_turn = DT / EGO_WHEELBASE
+    tan_st = np.tan(st)
     for t in range(t_len - 1):
         v_ref = v_ref_all[t]
-        s_r, c_r = s_all[t], c_all[t]
-        lat = -(x - rx_all[t]) * s_r + (y - ry_all[t]) * c_r
-        head = fast_wrap(h - rh_all[t])
+        # lateral error -(x - rx) sin + (y - ry) cos, written as one subtraction (the same rounding)
+        lat = (y - ry_all[t]) * c_all[t] - (x - rx_all[t]) * s_all[t]
+        head = _wrap_small(h - rh_all[t])
         acc_lqr = -lon_gain * (v - v_ref)
         sr_lqr = _lateral_from_sums(lat, head, st, v, acc_lqr, sums_all[t])
         stop = stop_ref_all[t] & (v <= STOPPING_VELOCITY) if any_stop_ref[t] else None
@@ -317,14 +328,14 @@ def track_reference(
         o = out[:, t + 1]
         a_new = np.add(a, acc_blend * (acc_cmd - a), out=o[ACCEL])
         sr_upd = np.multiply(st_blend, sr_cmd, out=o[STEER_RATE])  # (steering after the lag - steering) / dt
-        tan_st = np.tan(st)
         x_next = np.add(x, v * np.cos(h) * DT, out=o[X])
         y_next = np.add(y, v * np.sin(h) * DT, out=o[Y])
-        h_next = fast_wrap(h + v * tan_st * step_turn)
+        h_next = _wrap_small(h + v * tan_st * step_turn)
         o[HEADING] = h_next
         v_next = np.add(v, a_new * DT, out=o[SPEED])
         st_next = np.clip(st + sr_upd * DT, -MAX_STEERING, MAX_STEERING, out=o[STEER])
-        yr_next = np.divide(v_next * np.tan(st_next), EGO_WHEELBASE, out=o[YAW_RATE])
+        tan_st = np.tan(st_next)  # also the next step's
+        yr_next = np.divide(v_next * tan_st, EGO_WHEELBASE, out=o[YAW_RATE])
         np.divide(yr_next - yr, DT, out=o[YAW_ACCEL])
         x, y, h, v, a, yr, st = x_next, y_next, h_next, v_next, a_new, yr_next, st_next
     return np.ascontiguousarray(np.transpose(out, (2, 1, 0)))
