@@ -13,6 +13,10 @@ then resets with ``seed=_seeds[i]``. Every episode ends after one step; the vec 
 sub-env (drawing the next scene from that sub-env's ``np_random``) and puts the finished episode's
 observation in ``infos[i]["terminal_observation"]``.
 
+GRPO collects a rollout in waves of ``num_envs`` episodes and each wave's step is one scorer call, so
+``num_envs = group_size * batch_size`` scores a whole rollout in one call (the scorer's fixed per-call cost, mostly
+the tracker's 40 steps, is then paid once per rollout; see docs/environments.md).
+
 ``get_attr`` / ``set_attr`` / ``env_method`` act on the per-sub-env :class:`~rtw_drive.env.DrivingEnv`
 objects held in :attr:`envs` (with ``wrapper_class``, on the wrapped sub-envs, as ``DummyVecEnv`` does):
 e.g. ``get_attr("query_seeds")``, ``env_method("set_reward", "epdms", indices=[0])``, or
