@@ -147,7 +147,7 @@ def _run_tree(tree: str, args: argparse.Namespace) -> dict:
     return json.loads(out.strip().splitlines()[-1])
 
 
-def _extras() -> None:
+def _extras(reference_plans: int, gen_scenes: int) -> None:
     """First-call cost, the per-plan reference, peak memory and scene generation (current tree)."""
     import resource
     import tracemalloc
@@ -171,7 +171,7 @@ def _extras() -> None:
     c0 = time.process_time()
     scoring.score(scenes, plans)
     batched = (time.process_time() - c0) / plans[:, :, 0, 0].size
-    flat, k = plans.reshape(-1, 8, 3), 48
+    flat, k = plans.reshape(-1, 8, 3), min(reference_plans, plans[:, :, 0, 0].size)
     pick = rng.choice(len(flat), size=k, replace=False)
     c0 = time.process_time()
     for j in pick:
@@ -179,15 +179,15 @@ def _extras() -> None:
     ref_cpu = (time.process_time() - c0) / k
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     w0 = time.perf_counter()
-    make_scenes("navtest", seeds[:1024])
-    gen = 1024 / (time.perf_counter() - w0)
+    make_scenes("navtest", seeds[:gen_scenes])
+    gen = gen_scenes / (time.perf_counter() - w0)
     print(f"first-call cost:        {1e3 * cache_wall / len(scenes):8.1f} ms/scene wall {1e3 * cache_cpu / len(scenes):8.1f} "
           f"ms/scene cpu (once per scene, cached)")  # fmt: skip
     print(f"reference (per plan):   {1.0 / ref_cpu:8.1f} plans/s cpu ({k} plans); batched 512x8 {1.0 / batched:,.0f} "
           f"plans/s cpu: {ref_cpu / batched:,.0f}x")  # fmt: skip
     print(f"peak memory scoring {plans[:, :, 0, 0].size} plans at once: {peak / 2**20:.0f} MiB (tracemalloc), "
           f"process peak RSS {rss:.0f} MiB")  # fmt: skip
-    print(f"scene generation:       {gen:8.0f} scenes/s wall (1024 navtest)")
+    print(f"scene generation:       {gen:8.0f} scenes/s wall ({gen_scenes} navtest)")
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -200,6 +200,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--scenes-from", default=None, metavar="PATH",
                         help="NAVSIM metric cache to read scenes from (needs rtw_drive.load_metric_caches)")  # fmt: skip
     parser.add_argument("--extras", action="store_true", help="also first-call cost, reference, memory, generation")
+    parser.add_argument("--reference-plans", type=int, default=48, help="plans scored by the per-plan reference (--extras)")
+    parser.add_argument("--gen-scenes", type=int, default=1024, help="scenes generated for the generation rate (--extras)")
     parser.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     for text in args.shapes:
@@ -248,7 +250,7 @@ def main(argv: list[str] | None = None) -> None:
         ratio = f" {rates[0] / rates[1]:.2f}x |" if len(rates) > 1 else ""
         print(f"| {shape.replace('x', ' x ')} | " + " | ".join(cells) + " |" + ratio)
     if args.extras:
-        _extras()
+        _extras(args.reference_plans, args.gen_scenes)
 
 
 if __name__ == "__main__":
