@@ -78,12 +78,12 @@ def _worker(algo: str, args: argparse.Namespace) -> dict:
     model.set_logger(Logger(folder=None, output_formats=[]))  # the same silent logger for both (no tempdir/SB3-* folder)
     model.learn(per_update)  # one update untimed: allocations, first backward
     baseline = _rss_mib()
-    start = time.perf_counter()
+    start, cpu_start = time.perf_counter(), time.process_time()
     model.learn(args.samples, reset_num_timesteps=True)
-    seconds = time.perf_counter() - start
+    seconds, cpu_seconds = time.perf_counter() - start, time.process_time() - cpu_start
     samples = model.num_timesteps
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    return dict(algo=algo, samples=samples, seconds=seconds, peak_mib=peak, baseline_mib=baseline)
+    return dict(algo=algo, samples=samples, seconds=seconds, cpu_seconds=cpu_seconds, peak_mib=peak, baseline_mib=baseline)
 
 
 def _export(commit: str) -> tuple[str, str]:
@@ -162,14 +162,15 @@ def _report(args: argparse.Namespace, results: list[dict]) -> None:
         f"net_arch {args.net_arch}, {args.group_size * args.batch_size} samples per update, {args.threads} thread(s), "
         f"median of {args.rounds} interleaved rounds"
     )
-    print("| algorithm | samples | seconds | samples/s | peak RSS MiB | RSS growth in learn MiB |")
-    print("|-----------|---------|---------|-----------|--------------|-------------------------|")
+    print("| algorithm | samples | seconds | samples/s | per CPU second | peak RSS MiB | RSS growth in learn MiB |")
+    print("|-----------|---------|---------|-----------|----------------|--------------|-------------------------|")
     for r in results:
         rate = r["samples"] / r["seconds"]
         r["rate"] = rate
         growth = r["peak_mib"] - r["baseline_mib"]
         print(
-            f"| {r['algo']} | {r['samples']} | {r['seconds']:.2f} | {rate:.0f} | {r['peak_mib']:.0f} | {max(growth, 0):.0f} |"
+            f"| {r['algo']} | {r['samples']} | {r['seconds']:.2f} | {rate:.0f} | {r['samples'] / r['cpu_seconds']:.0f} "
+            f"| {r['peak_mib']:.0f} | {max(growth, 0):.0f} |"
         )
     by_algo = {r["algo"]: r for r in results}
     if "GRPO" in by_algo:
