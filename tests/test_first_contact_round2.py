@@ -27,7 +27,7 @@ def _tiny_demo(out, **overrides):
         policy_kwargs={"net_arch": [16]},
     )  # fmt: skip
     values.update(overrides)
-    return DemoConfig(**values)
+    return DemoConfig.quick(**values)  # the --quick flavour (smoke_test) with even smaller budgets
 
 
 # ------------------------------------------------------------------ item 1 and the verdict: demo --resume's summary
@@ -35,7 +35,7 @@ def test_demo_resume_prints_its_summary_and_the_verdict_says_what_was_measured(t
     from sb3_rtw.experiments.demo import DemoConfig, run_demo
 
     out = tmp_path / "demo"
-    run_demo(_tiny_demo(out, smoke_test=True), progress_bar=False, verbose=0)
+    run_demo(_tiny_demo(out), progress_bar=False, verbose=0)
     capsys.readouterr()
     # a resumed run (here: of a finished one) has no SFT timing; its summary used to raise KeyError: 'sft'
     summary = run_demo(DemoConfig.load(str(out)), progress_bar=False, verbose=1, resume=True)
@@ -46,6 +46,19 @@ def test_demo_resume_prints_its_summary_and_the_verdict_says_what_was_measured(t
     assert f"SFT {pdms['SFT']:.1f}, Run {pdms['Run']:.1f}, Walk {pdms['Walk']:.1f}" in line
     assert "beats" not in line and "does not beat" not in line  # one seed is no verdict
     assert "--quick is a smoke test" in line  # the smoke-test flag is kept by --resume (demo_config.json)
+
+
+def test_the_summary_of_a_run_resumed_after_sft_has_no_sft_timing(tmp_path, capsys):
+    from sb3_rtw.experiments.demo import DemoConfig, _DemoRun, _print_summary
+
+    run = _DemoRun(DemoConfig.quick(out=str(tmp_path)), verbose=0)
+    names = ("table", "evolution", "panels", "summary", "sft", "run_end", "walk_end")
+    run.paths = {name: f"{name}.out" for name in names}
+    run.timings = {"run_walk": 12.0, "report": 3.0, "total": 16.0}  # what an interrupted then resumed run records
+    rows = {name: {"pdms": 50.0} for name in ("SFT", "Run", "Walk")}
+    _print_summary(run, rows, "| table |", 4)  # used to raise KeyError: 'sft'
+    printed = capsys.readouterr().out
+    assert "total 16s (run_walk 12s, report 3s; resumed: SFT ran before)" in printed and "  run_end    run_end.out" in printed
 
 
 def test_the_verdict_of_a_full_budget_points_to_the_seeds_table():
@@ -201,7 +214,6 @@ def test_every_public_submodule_is_an_attribute_of_a_fresh_rtw_drive():
     import rtw_drive
 
     public = {m.name for m in pkgutil.iter_modules(rtw_drive.__path__) if not m.name.startswith("_")}
-    assert public <= set(rtw_drive.SUBMODULES), public - set(rtw_drive.SUBMODULES)
     code = (
         "import rtw_drive, types\n"
         f"for name in {sorted(public)!r}:\n"
@@ -211,6 +223,7 @@ def test_every_public_submodule_is_an_attribute_of_a_fresh_rtw_drive():
     )
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=ROOT)
     assert proc.returncode == 0, proc.stderr[-3000:]
+    assert public <= set(rtw_drive.SUBMODULES), public - set(rtw_drive.SUBMODULES)
     with pytest.raises(AttributeError, match="no attribute 'evaluations'"):
         rtw_drive.evaluations  # noqa: B018
 
