@@ -285,3 +285,13 @@ def test_the_docs_state_the_observation_size_and_the_help_no_machine_independenc
     assert sizes == {OBS_DIM}, sizes
     demo = build_parser()._subparsers._group_actions[0].choices["demo"].format_help()
     assert "any machine" not in demo and "same on this machine" in " ".join(demo.split())
+
+
+def test_train_config_takes_every_grpo_loss_type():
+    """The config schema's loss types are GRPO's own (``dapo`` was refused by a copy of the old list)."""
+    from sb3_rtw.experiments.config import validate_train_config
+    from sb3_rtw.grpo_params import LOSS_TYPES
+
+    for loss_type in LOSS_TYPES:
+        config = {"recipe": {"name": "only_run"}, "sft": {"epochs": 1}, "grpo": {"loss_type": loss_type}}
+        assert validate_train_config(config)["grpo"]["loss_type"] == loss_type

@@ -26,6 +26,8 @@ import os
 from collections.abc import Callable, Iterable, Mapping
 from typing import Any
 
+from sb3_rtw.grpo_params import LOSS_TYPES
+
 #: keys of a recipe function, GRPO or a policy that a config must not set (the command sets them)
 _RESERVED = {"self", "policy", "env", "observation_space", "action_space", "lr_schedule", "tensorboard_log", "verbose"}
 _RESERVED |= {"seed", "device", "policy_kwargs", "_init_setup_model", "kwargs"}
@@ -302,7 +304,7 @@ TRAIN_SCHEMA = Section(
                 "clip_range": Value("float", **_POSITIVE),
                 "clip_range_high": Value("float", **_POSITIVE, nullable=True),
                 "beta": Value("float", low=0.0),
-                "loss_type": Value("str", choices=("grpo", "bnpo", "dr_grpo")),
+                "loss_type": Value("str", choices=LOSS_TYPES),
                 "scale_rewards": Value("str", choices=("group", "batch", "none")),
                 "advantage_eps": Value("float", low=0.0),
                 "max_grad_norm": Value("float", **_POSITIVE, nullable=True),
