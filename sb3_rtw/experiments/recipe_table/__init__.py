@@ -13,7 +13,8 @@ Outputs in ``out``: ``recipes.md`` (mean and 95 % interval over seeds per NAVSIM
 of Run-then-Walk against every other row with its interval), ``recipes.json`` (``{"recipes": {name: {metric:
 {"mean", "ci95", "per_seed"}}}, "paired": ..., "curves": ..., "epochs_to_best_baseline": ..., "config": ...}``),
 ``recipes.png`` (the paper's Fig. 1: PDMS, EP and NC against epoch for every recipe, and the epochs Run-then-Walk
-needs to reach the best baseline's final PDMS) and per trial a folder ``seed_<s>/<row>/`` with its checkpoints and
+needs to reach the best baseline's final PDMS, counted from the first update), ``recipes_radar.png`` (the
+sub-scores of every row, the paper's Fig. 1b) and per trial a folder ``seed_<s>/<row>/`` with its checkpoints and
 ``result.json``.
 
 How a stage split is chosen at the same budget ``E`` (in whole GRPO updates, so that every recipe trains on the
