@@ -242,6 +242,9 @@ def walk_then_run(
     lr_schedule: str = "constant",
     reanchor: bool = True,
     reset_optimizer: bool = True,
+    run_reward: Any = "run",
+    walk_timesteps: int | Sequence[int] | None = None,
+    run_timesteps: int | None = None,
 ) -> list[Stage]:
     """Safety first: Walk with a tight endpoint step relaxed over sub-stages, then Run (AutoDrive-P3's original).
 
@@ -267,6 +270,10 @@ def walk_then_run(
     :param lr_schedule: ``"constant"`` or ``"cosine"`` within each stage
     :param reanchor: anchor Run's KL reference to the end of Walk; False keeps the SFT policy as reference
     :param reset_optimizer: start Run with a fresh optimizer
+    :param run_reward: Run's reward: ``"run"`` (PDMS), a registered name, ``"key:<metrics key>"`` or a callable
+    :param walk_timesteps: env steps per Walk sub-stage instead of ``walk_epochs`` (one number for all, or one per
+        delta; for an env without query seeds)
+    :param run_timesteps: Run's length in env steps instead of ``run_epochs``
     """
     deltas = list(deltas)
     if not deltas:
@@ -279,6 +286,12 @@ def walk_then_run(
             raise ValueError(f"walk_epochs must be one number or one per delta ({len(deltas)}), got {walk_epochs!r}")
     else:
         epochs = [walk_epochs] * len(deltas)
+    if isinstance(walk_timesteps, Sequence):
+        steps = list(walk_timesteps)
+        if len(steps) != len(deltas):
+            raise ValueError(f"walk_timesteps must be one number or one per delta ({len(deltas)}), got {walk_timesteps!r}")
+    else:
+        steps = [walk_timesteps] * len(deltas)
     stages = [
         _walk_stage(
             f"walk_{i + 1}",
@@ -290,10 +303,16 @@ def walk_then_run(
             delta,
             eta,
             reanchor_substages,
+            timesteps=stage_steps,
         )
-        for i, (delta, stage_epochs) in enumerate(zip(deltas, epochs, strict=True))
+        for i, (delta, stage_epochs, stage_steps) in enumerate(zip(deltas, epochs, steps, strict=True))
     ]
-    stages.append(_run_stage(run_epochs, run_learning_rate, run_beta, lr_schedule, reanchor, reset_optimizer))
+    stages.append(
+        _run_stage(
+            run_epochs, run_learning_rate, run_beta, lr_schedule, reanchor, reset_optimizer, reward=run_reward,
+            timesteps=run_timesteps,
+        )
+    )  # fmt: skip
     return stages
 
 

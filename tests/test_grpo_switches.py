@@ -426,6 +426,11 @@ def test_recipes_take_user_rewards_and_timesteps() -> None:
     assert recipes.walk_and_run(timesteps=8)[0].timesteps == 8
     stages = recipes.run_then_walk(run_reward=["key:speed", "key:safe"], run_reward_weights=[1.0, 2.0], run_timesteps=8)
     assert stages[0].reward_fn.weights == {"speed": 1.0, "safe": 2.0}
+    stages = recipes.walk_then_run(deltas=(2.5, 10.0), walk_timesteps=[8, 16], run_reward="key:speed", run_timesteps=24)
+    assert [(s.name, s.epochs, s.timesteps) for s in stages] == [("walk_1", None, 8), ("walk_2", None, 16), ("run", None, 24)]
+    assert stages[-1].reward == "key:speed"
+    with pytest.raises(ValueError, match="walk_timesteps must be one number or one per delta"):
+        recipes.walk_then_run(deltas=(2.5, 10.0), walk_timesteps=[8])
 
 
 def test_plateau_on_an_env_without_query_seeds_names_the_real_cause() -> None:
