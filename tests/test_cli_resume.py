@@ -13,26 +13,13 @@ import time
 
 import pytest
 import yaml
+from train_configs import TINY
+from train_configs import write_config as _write
 
 from sb3_rtw.cli import main
 from sb3_rtw.stages import schedule_timesteps
 
 ROOT = os.path.normpath(os.path.join(os.path.dirname(__file__), ".."))
-#: 20 train scenes with 16 queries per update: an epoch is 1.25 updates, so epochs x scenes x group_size is short
-TINY = {
-    "planner": "gaussian",
-    "seed": 0,
-    "env": {"n_envs": 8, "scenes": 20},
-    "recipe": {"run_epochs": 1, "walk_epochs": 1},
-    "grpo": {"group_size": 4, "batch_size": 16, "learning_rate": 1.0e-4},
-    "policy_kwargs": {"net_arch": [16], "action_scale": "box", "log_std_init": -2.0},
-}
-
-
-def _write(path, config) -> str:
-    with open(path, "w") as f:
-        yaml.safe_dump(config, f)
-    return str(path)
 
 
 def _schedule(zip_path: str) -> dict:

@@ -11,7 +11,8 @@ import sys
 
 import numpy as np
 import pytest
-import yaml
+from train_configs import TINY
+from train_configs import write_config as _write
 
 from sb3_rtw.cli import main
 
@@ -72,21 +73,6 @@ def test_the_verdict_of_a_full_budget_points_to_the_seeds_table():
 
 
 # ------------------------------------------------------------------------- item 2: what init: in a train config means
-#: 20 train scenes, 2 updates of 16 queries x 4 plans per stage (as tests/test_cli_resume.py's TINY)
-TINY = {
-    "planner": "gaussian",
-    "seed": 0,
-    "env": {"n_envs": 8, "scenes": 20},
-    "recipe": {"run_epochs": 1, "walk_epochs": 1},
-    "grpo": {"group_size": 4, "batch_size": 16, "learning_rate": 1.0e-4},
-    "policy_kwargs": {"net_arch": [16], "action_scale": "box", "log_std_init": -2.0},
-}
-
-
-def _write(path, config) -> str:
-    with open(path, "w") as f:
-        yaml.safe_dump(config, f)
-    return str(path)
 
 
 def _state(module) -> dict:
