@@ -509,7 +509,8 @@ class GRPO(BaseAlgorithm):
             query_seeds = self._next_query_seeds(env, n_next)
             if not self._collect_groups(env, callback, replay, query_seeds, groups):
                 return False
-            informative = int(np.sum(self._informative_groups(groups)))
+            informative_mask = self._informative_groups(groups)
+            informative = int(informative_mask.sum())
             if self.dynamic_sampling != "resample" or informative >= n_queries:
                 break
             if resample_rollouts >= self.max_resample_rollouts:
@@ -522,7 +523,6 @@ class GRPO(BaseAlgorithm):
         buffer.finalize()
         group_returns = groups.returns()
         components = groups.components()
-        informative_mask = self._informative_groups(groups)
         advantages, zero_std = self._advantages(group_returns, components)
         keep = np.ones(len(group_returns), dtype=bool)
         if self.dynamic_sampling is not None:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import itertools
 import math
 import os
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -44,16 +44,35 @@ def run_recipes(config: RecipesConfig, executor: Any = None, progress_bar: bool 
         "figure": os.path.join(config.out, "recipes.png"),
         "radar": os.path.join(config.out, "recipes_radar.png"),
     }
-    _write_json(paths["json"], summary)
-    markdown = recipes_markdown(summary)
+    plots = {"figure": plot_recipe_curves, "radar": plot_recipe_radar}
+    write_outputs(paths, summary, recipes_markdown(summary), plots, verbose)
+    return {**summary, "paths": paths}
+
+
+def write_outputs(
+    paths: Mapping[str, str],
+    result: Mapping[str, Any],
+    markdown: str,
+    plots: Mapping[str, Callable[[Mapping[str, Any], str], Any]],
+    verbose: bool,
+) -> None:
+    """Write a command's outputs (each atomically): ``result`` to ``paths["json"]``, ``markdown`` to
+    ``paths["markdown"]``, and each figure ``plots[key](result, paths[key])``; print the table and the paths.
+
+    :param paths: output file per kind (``json``, ``markdown`` and one per key of ``plots``)
+    :param result: the JSON-serialisable result
+    :param markdown: the markdown report
+    :param plots: figure functions by the key of their path
+    :param verbose: print the markdown and the paths
+    """
+    _write_json(paths["json"], result)
     write_text(paths["markdown"], markdown)
-    plot_recipe_curves(summary, paths["figure"])
-    plot_recipe_radar(summary, paths["radar"])
+    for key, plot in plots.items():
+        plot(result, paths[key])
     if verbose:
         print(markdown)
         for name, path in paths.items():
             print(f"  {name:9s} {path}")
-    return {**summary, "paths": paths}
 
 
 # ---------------------------------------------------------------------------------------------- statistics

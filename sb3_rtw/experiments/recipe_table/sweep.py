@@ -18,10 +18,9 @@ from typing import Any
 
 import numpy as np
 
-from sb3_rtw.experiments.common import atomic_file, write_text
+from sb3_rtw.experiments.common import atomic_file
 from sb3_rtw.experiments.recipe_table.config import RecipesConfig, sft_path
-from sb3_rtw.experiments.recipe_table.report import _title, run_recipes
-from sb3_rtw.experiments.recipe_table.trials import _write_json
+from sb3_rtw.experiments.recipe_table.report import _title, run_recipes, write_outputs
 
 #: the options a sweep may vary (the fields of :class:`RecipesConfig` that leave the SFT checkpoints unchanged)
 SWEEP_OPTIONS = ("learning_rate", "delta")
@@ -70,14 +69,7 @@ def run_sweep(
         "markdown": os.path.join(config.out, "sweep.md"),
         "figure": os.path.join(config.out, "sweep.png"),
     }
-    _write_json(paths["json"], result)
-    markdown = sweep_markdown(result)
-    write_text(paths["markdown"], markdown)
-    plot_sweep(result, paths["figure"])
-    if verbose:
-        print(markdown)
-        for name, path in paths.items():
-            print(f"  {name:9s} {path}")
+    write_outputs(paths, result, sweep_markdown(result), {"figure": plot_sweep}, verbose)
     return {**result, "paths": paths}
 
 
