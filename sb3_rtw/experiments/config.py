@@ -171,10 +171,14 @@ class Section:
 
     def _unknown(self, name: str, allowed: list[str]) -> str:
         hint = (self.hints or {}).get(name)
-        if hint is None:
-            close = difflib.get_close_matches(name, allowed, n=1, cutoff=0.6)
-            hint = f"did you mean {close[0]!r}?" if close else None
-        return f"unknown key{f' ({hint})' if hint else ''}; allowed: {', '.join(allowed)}"
+        hint = f" ({hint})" if hint is not None else did_you_mean(name, allowed)
+        return f"unknown key{hint}; allowed: {', '.join(allowed)}"
+
+
+def did_you_mean(value: Any, allowed: Iterable[str], cutoff: float = 0.6) -> str:
+    """``" (did you mean 'x'?)"`` for the allowed name closest to a mistyped ``value``, or ``""`` when none is close."""
+    close = difflib.get_close_matches(str(value), list(allowed), n=1, cutoff=cutoff)
+    return f" (did you mean {close[0]!r}?)" if close else ""
 
 
 def _num(x: float) -> str:
@@ -445,8 +449,7 @@ def check_device(device: str, key: str = "device") -> str:
     try:
         th.device(device)
     except (RuntimeError, TypeError, ValueError):
-        close = difflib.get_close_matches(str(device), ["auto", "cpu", "cuda", "mps"], n=1, cutoff=0.5)
-        hint = f" (did you mean {close[0]!r}?)" if close else ""
+        hint = did_you_mean(device, ["auto", "cpu", "cuda", "mps"], cutoff=0.5)
         raise ConfigError(key, f"must be auto or a torch device (cpu, cuda, cuda:1, mps, ...), got {device!r}{hint}") from None
     return device
 
@@ -496,6 +499,7 @@ __all__ = [
     "Value",
     "check_device",
     "describe_schema",
+    "did_you_mean",
     "load_train_config",
     "validate_train_config",
 ]

@@ -101,13 +101,10 @@ def navtest_table(
 
 def check_suite(suite: str, key: str = "--suite") -> str:
     """``suite`` if it is one of rtw_drive's suites, else a one-line :class:`ConfigError` (with "did you mean")."""
-    import difflib
-
-    from sb3_rtw.experiments.config import ConfigError
+    from sb3_rtw.experiments.config import ConfigError, did_you_mean
 
     if suite not in rtw_drive.SUITES:
-        close = difflib.get_close_matches(str(suite), list(rtw_drive.SUITES), n=1, cutoff=0.6)
-        hint = f" (did you mean {close[0]!r}?)" if close else ""
+        hint = did_you_mean(suite, rtw_drive.SUITES)
         allowed = ", ".join(repr(name) for name in rtw_drive.SUITES)
         raise ConfigError(key, f"must be one of {allowed}, got {suite!r}{hint}")
     return suite
