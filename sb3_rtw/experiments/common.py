@@ -51,6 +51,24 @@ def clone_human_plans(model: Any, seeds: Sequence[int], progress_bar: bool = Tru
     )
 
 
+def rollout_envs(n_envs: int | None, batch_size: int, group_size: int) -> int:
+    """The sub-envs of a training env: ``n_envs``, or (None) one slot per plan of a GRPO rollout.
+
+    With ``batch_size * group_size`` slots a rollout is one wave, so the batched scorer scores it in one call
+    instead of one call per wave of ``n_envs`` plans (``DrivingVecEnv``'s cost is mostly per call). GRPO schedules the
+    same episodes in the same order whatever the wave size, so the Gaussian head samples the same plans and trains to
+    the same weights (bit for bit on one machine, :mod:`tests.test_rollout_waves`); the diffusion and token heads
+    draw their noise per wave and denoising step, so another wave size gives them another random stream (the same
+    distribution).
+
+    :param n_envs: the configured sub-envs (None: the rollout size)
+    :param batch_size: GRPO queries per rollout
+    :param group_size: GRPO plans per query
+    :return: the number of sub-envs
+    """
+    return int(n_envs) if n_envs is not None else int(batch_size) * int(group_size)
+
+
 def train_subset_env(n_envs: int, seeds: Sequence[int]) -> Any:
     """A DrivingVecEnv over the train scenes of ``seeds`` only (its ``query_seeds`` are those seeds).
 

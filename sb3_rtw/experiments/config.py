@@ -268,7 +268,12 @@ TRAIN_SCHEMA = Section(
         ),
         "env": Section(
             {
-                "n_envs": Value("int", default=64, low=1, doc="DrivingVecEnv sub-envs"),
+                "n_envs": Value(
+                    "int",
+                    low=1,
+                    nullable=True,
+                    doc="DrivingVecEnv sub-envs (default: grpo.batch_size x grpo.group_size, a rollout scored in one call)",
+                ),
                 "scenes": Value(
                     "int", low=1, high=lambda root: float(_suite_size("train")), doc="train scenes one stage epoch iterates"
                 ),

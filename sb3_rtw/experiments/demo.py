@@ -60,7 +60,7 @@ from sb3_rtw.experiments.checkpoints import (
     stage_summary,
     write_json,
 )
-from sb3_rtw.experiments.common import PLANNERS, clone_human_plans, default_policy_kwargs, train_subset_env
+from sb3_rtw.experiments.common import PLANNERS, clone_human_plans, default_policy_kwargs, rollout_envs, train_subset_env
 from sb3_rtw.experiments.evaluation import SubsetEvaluator, navtest_table, predict_plans, score_plans, subset_observations
 from sb3_rtw.experiments.plotting import driving_plan_renderer, markdown_table, plot_bev_panels, plot_stage_evolution
 from sb3_rtw.grpo import GRPO
@@ -76,7 +76,8 @@ class DemoConfig:
     :param planner: ``"gaussian"``, ``"token"`` or ``"diffusion"``
     :param seed: seed of the model, the SFT shuffling and GRPO's epoch order
     :param out: output folder
-    :param n_envs: sub-envs of the training DrivingVecEnv
+    :param n_envs: sub-envs of the training DrivingVecEnv (None: ``batch_size * group_size``, a GRPO rollout scored
+        in one call, :func:`~sb3_rtw.experiments.common.rollout_envs`)
     :param sft_scenes: train scenes whose human plans are cloned (5% of them held out for validation)
     :param sft_epochs: SFT passes over the demonstrations
     :param sft_batch_size: SFT minibatch size
@@ -114,7 +115,7 @@ class DemoConfig:
     planner: str = "gaussian"
     seed: int = 0
     out: str = "runs/demo"
-    n_envs: int = 64
+    n_envs: int | None = None
     sft_scenes: int = 4096
     sft_epochs: int = 30
     sft_batch_size: int = 256
@@ -149,7 +150,6 @@ class DemoConfig:
         """The ``--quick`` budget, a smoke test (about 30 s of CPU): every step runs, on tiny subsets."""
         values: dict[str, Any] = dict(
             smoke_test=True,
-            n_envs=16,
             sft_scenes=256,
             sft_epochs=8,
             rl_scenes=64,
@@ -171,7 +171,7 @@ class DemoConfig:
         if self.planner not in PLANNERS:
             raise ValueError(f"planner must be one of {sorted(PLANNERS)}, got {self.planner!r}")
         for name in ("n_envs", "sft_scenes", "sft_epochs", "rl_scenes", "batch_size", "eval_scenes"):
-            if int(getattr(self, name)) < 1:
+            if getattr(self, name) is not None and int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         for name in ("run_epochs", "walk_epochs"):
             if not float(getattr(self, name)) > 0:
@@ -297,7 +297,7 @@ def _make_model(run: _DemoRun, rl_seeds: np.ndarray) -> tuple[Any, GRPO]:
     :return: ``(venv, model)``
     """
     config = run.config
-    venv = train_subset_env(config.n_envs, rl_seeds)
+    venv = train_subset_env(rollout_envs(config.n_envs, config.batch_size, config.group_size), rl_seeds)
     optimizer_kwargs = {"weight_decay": config.weight_decay} if config.optimizer.lower() == "adamw" else {}
     policy_kwargs = {
         **default_policy_kwargs(config.planner),

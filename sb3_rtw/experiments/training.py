@@ -9,6 +9,7 @@ stage schedule from the furthest checkpoint of the folder (:mod:`sb3_rtw.experim
 from __future__ import annotations
 
 import contextlib
+import inspect
 import os
 from collections.abc import Iterator, Mapping
 from typing import Any
@@ -29,7 +30,14 @@ from sb3_rtw.experiments.checkpoints import (
     read_model_zip,
     stage_summary,
 )
-from sb3_rtw.experiments.common import PLANNERS, clone_human_plans, default_policy_kwargs, train_subset_env, write_text
+from sb3_rtw.experiments.common import (
+    PLANNERS,
+    clone_human_plans,
+    default_policy_kwargs,
+    rollout_envs,
+    train_subset_env,
+    write_text,
+)
 from sb3_rtw.experiments.config import TRAIN_SCHEMA, ConfigError, load_train_config, validate_train_config
 from sb3_rtw.experiments.evaluation import suite_table
 from sb3_rtw.experiments.plotting import markdown_table
@@ -135,6 +143,12 @@ def resume_config(folder: str) -> dict[str, Any]:
     return config
 
 
+def _rollout_shape(grpo_kwargs: Mapping[str, Any]) -> tuple[int, int]:
+    """``(batch_size, group_size)`` of the GRPO model the config builds (GRPO's defaults where it leaves them out)."""
+    params = inspect.signature(GRPO.__init__).parameters
+    return tuple(int(grpo_kwargs.get(name, params[name].default)) for name in ("batch_size", "group_size"))  # type: ignore[return-value]
+
+
 def _build_model(config: Mapping[str, Any], venv: Any, out: str) -> GRPO:
     planner, seed = config["planner"], int(config["seed"])
     grpo_kwargs = dict(config.get("grpo") or {})
@@ -180,14 +194,15 @@ def _train(config: dict[str, Any], progress_bar: bool, verbose: int, resume: boo
 
     env_cfg = dict(config.get("env") or {})
     navsim_scenes = load_scene_source(config.get("scenes"))
+    n_envs = rollout_envs(env_cfg.get("n_envs"), *_rollout_shape(dict(config.get("grpo") or {})))
     if navsim_scenes is None:
         train_seeds = np.asarray(rtw_drive.suite_seeds("train"))
         rl_seeds = train_seeds[: int(env_cfg.get("scenes") or len(train_seeds))]
-        venv = train_subset_env(int(env_cfg.get("n_envs", 64)), rl_seeds)
+        venv = train_subset_env(n_envs, rl_seeds)
     else:  # NAVSIM metric caches (docs/navsim.md): seeds are the scenes' positions in the loaded list
         train_seeds = np.arange(len(navsim_scenes))
         rl_seeds = train_seeds[: int(env_cfg.get("scenes") or len(train_seeds))]
-        venv = rtw_drive.DrivingVecEnv(num_envs=int(env_cfg.get("n_envs", 64)), scenes=[navsim_scenes[i] for i in rl_seeds])
+        venv = rtw_drive.DrivingVecEnv(num_envs=n_envs, scenes=[navsim_scenes[i] for i in rl_seeds])
     paths: dict[str, str] = {}
     stage_zips = [f"{stage.name}_end.zip" for stage in stages]
     start = latest_checkpoint(out, ["sft.zip", *stage_zips, CHECKPOINT]) if resume else None

@@ -86,7 +86,8 @@ class RecipesConfig:
         the SFT policy stays the reference throughout)
     :param ppo: add the PPO row
     :param rl_scenes: train scenes of one epoch (the first seeds of the train split)
-    :param n_envs: sub-envs of the training ``DrivingVecEnv``
+    :param n_envs: sub-envs of the training ``DrivingVecEnv`` (None: ``batch_size * group_size``, a GRPO rollout
+        scored in one call, :func:`~sb3_rtw.experiments.common.rollout_envs`)
     :param group_size: GRPO plans per query
     :param batch_size: GRPO queries per rollout
     :param minibatch_size: plans per optimizer step
@@ -132,7 +133,7 @@ class RecipesConfig:
     reanchor: bool = True
     ppo: bool = True
     rl_scenes: int = 512
-    n_envs: int = 64
+    n_envs: int | None = None
     group_size: int = 8
     batch_size: int = 128
     minibatch_size: int = 256
@@ -166,7 +167,6 @@ class RecipesConfig:
             n_scenes=64,
             curve_scenes=32,
             rl_scenes=64,
-            n_envs=16,
             group_size=4,
             batch_size=16,
             minibatch_size=16,
@@ -207,7 +207,7 @@ class RecipesConfig:
         if self.baseline_epochs is not None and not self.baseline_epochs > 0:
             raise ValueError(f"baseline_epochs must be a positive number or None, got {self.baseline_epochs!r}")
         for name in ("curve_scenes", "evals_per_epoch", "rl_scenes", "n_envs", "batch_size", "minibatch_size", "n_epochs"):
-            if int(getattr(self, name)) < 1:
+            if getattr(self, name) is not None and int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be a positive integer, got {getattr(self, name)!r}")
         for name in ("sft_scenes", "sft_epochs", "sft_batch_size", "threads"):
             if int(getattr(self, name)) < 1:

@@ -215,9 +215,10 @@ def _final_metrics(planner: Any, config: RecipesConfig, name: str) -> dict[str, 
 def _train_env(config: RecipesConfig) -> Any:
     import rtw_drive
 
-    from sb3_rtw.experiments.common import train_subset_env
+    from sb3_rtw.experiments.common import rollout_envs, train_subset_env
 
-    return train_subset_env(config.n_envs, np.asarray(rtw_drive.suite_seeds("train"))[: config.rl_scenes])
+    n_envs = rollout_envs(config.n_envs, config.batch_size, config.group_size)
+    return train_subset_env(n_envs, np.asarray(rtw_drive.suite_seeds("train"))[: config.rl_scenes])
 
 
 def _sft_model(config: RecipesConfig, planner: str, seed: int, venv: Any, progress_bar: bool) -> tuple[Any, dict]:
