@@ -284,7 +284,11 @@ def test_sweep_shares_sft_and_reads_the_regime(tmp_path, monkeypatch):
     assert [entry["value"] for entry in regime] == ["1e-05"] and not regime[0]["significant"]
     assert [row for row, _ in regime[0]["order"]] == ["sft", "run_then_walk", "only_run"]
     markdown = open(result["paths"]["markdown"]).read()
-    assert "At learning_rate 1e-05 Only Run ends below SFT (PDMS -4.5 ± " in markdown
+    assert "At learning_rate 1e-05 Only Run's PDMS change from SFT is -4.5 ± 6.4, an interval including 0" in markdown
+    significant = {**regime[0], "significant": True, "only_run_minus_sft": {"mean": -7.0, "ci95": 1.4}}
+    assert rc.regime_sentence("learning_rate", significant).startswith(
+        "At learning_rate 1e-05 Only Run loses PDMS to SFT (-7.0 ± 1.4), the paper's regime; the rows by mean PDMS: SFT 90.0"
+    )
     assert "SFT 90.0 > Run-then-Walk 89.5 > Only Run 85.5" in markdown
     assert os.path.getsize(result["paths"]["figure"]) > 10_000
     with pytest.raises(ValueError, match="at least two distinct values"):

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import rtw_drive
 import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
 
-import rtw_drive
 from sb3_rtw import GRPO
 from sb3_rtw.experiments.common import rollout_envs, train_subset_env
 from sb3_rtw.experiments.demo import DemoConfig

@@ -64,7 +64,14 @@ from sb3_rtw.experiments.recipe_table.report import (
     summarize,
     walk_terms_summary,
 )
-from sb3_rtw.experiments.recipe_table.sweep import SWEEP_OPTIONS, plot_sweep, regime_reading, run_sweep, sweep_markdown
+from sb3_rtw.experiments.recipe_table.sweep import (
+    SWEEP_OPTIONS,
+    plot_sweep,
+    regime_reading,
+    regime_sentence,
+    run_sweep,
+    sweep_markdown,
+)
 from sb3_rtw.experiments.recipe_table.trials import (
     WALK_TERM_DELTAS,
     CurveCallback,
@@ -109,6 +116,7 @@ __all__ = [
     "ppo_from_planner",
     "recipes_markdown",
     "regime_reading",
+    "regime_sentence",
     "rescale_action",
     "run_recipes",
     "run_sweep",

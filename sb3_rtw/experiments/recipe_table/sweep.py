@@ -152,16 +152,25 @@ def sweep_markdown(result: Mapping[str, Any]) -> str:
     lines.append("")
     if not regime:
         lines.append(f"Only Run does not end below SFT in PDMS at any {option} of this sweep.")
-    for entry in regime:
-        change = entry["only_run_minus_sft"]
-        note = "" if entry["significant"] else ", one seed" if change["ci95"] is None else ", interval including 0"
-        order = " > ".join(f"{_title(row)} {value:.1f}" for row, value in entry["order"])
-        lines.append(
-            f"At {option} {entry['value']} Only Run ends below SFT (PDMS {_cell(change, signed=True)}"
-            f"{note}); the rows by mean PDMS: {order}."
-        )
+    lines += [regime_sentence(option, entry) for entry in regime]
     lines.append("")
     return "\n".join(lines)
+
+
+def regime_sentence(option: str, entry: Mapping[str, Any]) -> str:
+    """One entry of :func:`regime_reading` in words: a loss to SFT only where its interval excludes 0."""
+    change = _cell(entry["only_run_minus_sft"], signed=True)
+    order = " > ".join(f"{_title(row)} {value:.1f}" for row, value in entry["order"])
+    if entry["significant"]:
+        head = f"At {option} {entry['value']} Only Run loses PDMS to SFT ({change}), the paper's regime"
+    elif entry["only_run_minus_sft"]["ci95"] is None:
+        head = f"At {option} {entry['value']} Only Run ends below SFT on the one seed ({change})"
+    else:
+        head = (
+            f"At {option} {entry['value']} Only Run's PDMS change from SFT is {change}, an interval including 0 "
+            "(no loss beyond the seed noise)"
+        )
+    return f"{head}; the rows by mean PDMS: {order}."
 
 
 def plot_sweep(result: Mapping[str, Any], path: str, metric: str = "pdms") -> str:
