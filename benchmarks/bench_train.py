@@ -9,11 +9,13 @@ epoch, one minibatch), "PPO default" uses SB3's defaults (10 epochs, minibatch 6
 
 ``--compare COMMIT`` also runs every algorithm on that commit's tree (exported with ``git archive``; each run
 in its own process with that tree first on ``PYTHONPATH``), interleaved with this tree's runs, and prints the
-ratio of the samples/s per algorithm.
+ratio of the samples/s per algorithm (wall and per CPU second); ``--compare-n-envs`` gives that tree its own
+number of sub-envs (e.g. 64, every experiment's default before a rollout was scored in one call).
 
     .venv/bin/python benchmarks/bench_train.py
     .venv/bin/python benchmarks/bench_train.py --samples 8192 --n-envs 128
-    OMP_NUM_THREADS=1 taskset -c 0 .venv/bin/python benchmarks/bench_train.py --algos GRPO "PPO matched" --compare 710775c
+    OMP_NUM_THREADS=1 taskset -c 0 .venv/bin/python benchmarks/bench_train.py --algos GRPO "PPO matched" \\
+        --compare 329996e --compare-n-envs 64
 """
 
 from __future__ import annotations
@@ -107,7 +109,9 @@ def _run(tree: str, algo: str, argv: list[str]) -> dict:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--samples", type=int, default=4096)
-    parser.add_argument("--n-envs", type=int, default=64)
+    parser.add_argument("--n-envs", type=int, default=None,
+                        help="DrivingVecEnv sub-envs (default: group size x batch size, one scorer call per rollout, as the "
+                             "experiments train)")  # fmt: skip
     parser.add_argument("--n-scenes", type=int, default=64)
     parser.add_argument("--group-size", type=int, default=8)
     parser.add_argument("--batch-size", type=int, default=32)
@@ -116,27 +120,35 @@ def main() -> None:
     parser.add_argument("--algos", nargs="+", default=["GRPO", "PPO matched", "PPO default"])
     parser.add_argument("--rounds", type=int, default=3, help="interleaved repetitions; the median is reported")
     parser.add_argument("--compare", default=None, metavar="COMMIT", help="also run that commit's tree, interleaved")
+    parser.add_argument("--compare-n-envs", type=int, default=None, metavar="N",
+                        help="the compared commit's sub-envs (default: --n-envs; 64 before one-call rollouts)")  # fmt: skip
     parser.add_argument("--single", default=None, help=argparse.SUPPRESS)
     args = parser.parse_args()
+    if args.n_envs is None:
+        args.n_envs = args.group_size * args.batch_size
     if args.single is not None:
         print(json.dumps(_worker(args.single, args)))
         return
     argv = [a for a in sys.argv[1:]]
-    if "--compare" in argv:
-        k = argv.index("--compare")
-        del argv[k : k + 2]
+    for option in ("--compare", "--compare-n-envs", "--n-envs"):
+        if option in argv:
+            k = argv.index(option)
+            del argv[k : k + 2]
+    tree_argv = {str(ROOT): [*argv, "--n-envs", str(args.n_envs)]}
+    compare_n_envs = args.n_envs if args.compare_n_envs is None else args.compare_n_envs
 
     trees = [("this tree", str(ROOT))]
     folder = None
     if args.compare:
         folder, short = _export(args.compare)
         trees.append((short, folder))
+        tree_argv[folder] = [*argv, "--n-envs", str(compare_n_envs)]
     runs: dict[tuple[str, str], list[dict]] = {(t, algo): [] for t, _ in trees for algo in args.algos}
     try:
         for _ in range(args.rounds):  # interleaved, so that a change of machine load hits every run alike
             for algo in args.algos:
                 for name, tree in trees:
-                    runs[(name, algo)].append(_run(tree, algo, argv))
+                    runs[(name, algo)].append(_run(tree, algo, tree_argv[tree]))
     finally:
         if folder:
             subprocess.run(["rm", "-rf", folder], check=False)
@@ -148,17 +160,18 @@ def main() -> None:
         by_tree[name].append(median)
     for name, results in by_tree.items():
         print(f"--- {name}")
-        _report(args, results)
+        _report(args, results, args.n_envs if name == "this tree" else compare_n_envs)
     if args.compare:
         (new_name, new), (old_name, old) = by_tree.items()
         for a, b in zip(new, old, strict=True):
             ratio = (a["samples"] / a["seconds"]) / (b["samples"] / b["seconds"])
-            print(f"{a['algo']} samples/s, {new_name} / {old_name}: {ratio:.2f}x")
+            cpu_ratio = (a["samples"] / a["cpu_seconds"]) / (b["samples"] / b["cpu_seconds"])
+            print(f"{a['algo']} samples/s, {new_name} / {old_name}: {ratio:.2f}x wall, {cpu_ratio:.2f}x per CPU second")
 
 
-def _report(args: argparse.Namespace, results: list[dict]) -> None:
+def _report(args: argparse.Namespace, results: list[dict], n_envs: int) -> None:
     print(
-        f"rtw_drive DrivingVecEnv: {args.n_envs} envs, {args.n_scenes} scenes, {args.samples} samples, "
+        f"rtw_drive DrivingVecEnv: {n_envs} envs, {args.n_scenes} scenes, {args.samples} samples, "
         f"net_arch {args.net_arch}, {args.group_size * args.batch_size} samples per update, {args.threads} thread(s), "
         f"median of {args.rounds} interleaved rounds"
     )

@@ -602,8 +602,7 @@ class GRPO(BaseAlgorithm):
                 groups.n_discarded += n_slots - len(slots)
 
                 finished = slots[dones[slots]]
-                for slot in finished:
-                    groups.end_episode(int(first_episode + slot_episode[slot]), infos[slot].get("metrics"))
+                groups.end_episodes(first_episode + slot_episode[finished], [infos[slot].get("metrics") for slot in finished])
                 active[finished] = False
                 self._update_info_buffer([infos[slot] for slot in finished], dones[finished])
 
@@ -959,18 +958,32 @@ class _RolloutGroups:
                     self._components[name] = np.zeros(self.n_episodes)
                 self._components[name][episode] += float(value)
 
-    def end_episode(self, episode: int, metrics: Any) -> None:
-        """Store the numeric entries of an episode's final ``info["metrics"]`` (NaN where an episode lacks a key)."""
-        if not metrics:
+    def end_episodes(self, episodes: np.ndarray, metrics: list[Any]) -> None:
+        """Store the numeric entries of the episodes' final ``info["metrics"]`` (NaN where an episode lacks a key).
+
+        One array assignment per key for the episodes that end together (a wave of one-step episodes ends at once).
+        """
+        rows = [(int(episode), row) for episode, row in zip(episodes, metrics, strict=True) if row]
+        if not rows:
             return
-        for key, value in metrics.items():
+        index = np.fromiter((episode for episode, _ in rows), dtype=np.int64, count=len(rows))
+        for key in dict.fromkeys(key for _, row in rows for key in row):
+            values = [row.get(key) for _, row in rows]
             try:
-                number = float(value)
-            except (TypeError, ValueError):
+                numbers = np.asarray(values, dtype=np.float64)
+                keep = np.ones(len(rows), dtype=bool)
+            except (TypeError, ValueError):  # a missing or non-numeric entry: element by element
+                numbers, keep = np.full(len(rows), np.nan), np.zeros(len(rows), dtype=bool)
+                for i, value in enumerate(values):
+                    try:
+                        numbers[i], keep[i] = float(value), True
+                    except (TypeError, ValueError):
+                        continue
+            if numbers.shape != (len(rows),) or not keep.any():
                 continue
             if key not in self._metrics:
                 self._metrics[key] = np.full(self.n_episodes, np.nan)
-            self._metrics[key][episode] = number
+            self._metrics[key][index[keep]] = numbers[keep]
 
     def returns(self) -> np.ndarray:
         return self._returns.reshape(-1, self.group_size)

@@ -65,3 +65,23 @@ def test_rollout_envs_defaults():
 def test_n_envs_must_be_positive(config):
     with pytest.raises(ValueError, match="n_envs"):
         config(n_envs=0)
+
+
+def test_end_episodes_stores_the_numeric_metrics_of_a_wave_at_once():
+    from sb3_rtw.grpo import _RolloutGroups
+
+    groups = _RolloutGroups(group_size=2)
+    groups.add_queries(2)
+    rows = [
+        {"pdms": np.float32(0.5), "nc": 1, "safe": True, "scene_id": "abc"},
+        {"pdms": 0.25, "nc": None, "safe": False, "scene_id": "def"},
+        None,  # an episode whose info has no metrics
+        {"pdms": 1.0, "extra": 2.0, "safe": np.bool_(True), "scene_id": "ghi"},
+    ]
+    groups.end_episodes(np.array([0, 1, 2, 3]), rows)
+    metrics = groups.metrics()
+    assert sorted(metrics) == ["extra", "nc", "pdms", "safe"]  # the string key is not a metric
+    np.testing.assert_array_equal(metrics["pdms"], [[0.5, 0.25], [np.nan, 1.0]])
+    np.testing.assert_array_equal(metrics["nc"], [[1.0, np.nan], [np.nan, np.nan]])
+    np.testing.assert_array_equal(metrics["safe"], [[1.0, 0.0], [np.nan, 1.0]])
+    np.testing.assert_array_equal(metrics["extra"], [[np.nan, np.nan], [np.nan, 2.0]])
