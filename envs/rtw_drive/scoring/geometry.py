@@ -4,7 +4,7 @@ Everything here works on numpy arrays of any leading shape, so that one call han
 scenes at once:
 
 - :func:`wrap_angle`, :func:`interpolate_plan` (8 poses plus the t = 0 pose -> 41 poses at 10 Hz: linear in
-  x, y and in the unwrapped heading);
+  x, y and in the unwrapped heading; :func:`interpolate_plan_fields` gives them field-major, as the tracker reads);
 - ego boxes from rear-axle poses (:func:`ego_box_centers`, :func:`ego_corners`; corner order front-left,
   rear-left, rear-right, front-right as nuPlan, so corners 0 and 3 span the front edge);
 - :func:`obb_intersect`: the separating-axis test for two oriented boxes (touching counts as contact);
@@ -59,18 +59,27 @@ def interpolate_plan(poses: np.ndarray, start: np.ndarray, step: int = 5) -> np.
     :param step: states between consecutive poses (5 for 0.5 s poses at 10 Hz)
     :return: (N, K * step + 1, 3) poses, heading wrapped to [-pi, pi)
     """
+    return np.ascontiguousarray(interpolate_plan_fields(poses, start, step).transpose(2, 1, 0))
+
+
+def interpolate_plan_fields(poses: np.ndarray, start: np.ndarray, step: int = 5) -> np.ndarray:
+    """:func:`interpolate_plan` laid out field-major: (3, K * step + 1, N) x, y and heading rows (the layout the
+    tracker reads; the same values)."""
     poses = np.asarray(poses, dtype=np.float64)
     n, k, _ = poses.shape
     start = np.broadcast_to(np.asarray(start, dtype=np.float64), (n, 3))
-    knots = np.concatenate([start[:, None, :], poses], axis=1)  # (N, K+1, 3)
-    heading = knots[..., 2].copy()
-    heading[:, 1:] = heading[:, :1] + np.cumsum(wrap_angle(np.diff(heading, axis=1)), axis=1)
-    knots = np.concatenate([knots[..., :2], heading[..., None]], axis=-1)
+    knots = np.empty((3, k + 1, n))  # (3, K+1, N)
+    knots[:, 0] = start.T
+    knots[:, 1:] = poses.transpose(2, 1, 0)
+    heading = knots[2]
+    heading[1:] = heading[:1] + np.cumsum(wrap_angle(np.diff(heading, axis=0)), axis=0)
     frac = np.arange(step, dtype=np.float64) / step  # (step,)
-    a, b = knots[:, :-1], knots[:, 1:]  # (N, K, 3)
-    inner = a[:, :, None, :] + (b - a)[:, :, None, :] * frac[None, None, :, None]  # (N, K, step, 3)
-    out = np.concatenate([inner.reshape(n, k * step, 3), knots[:, -1:, :]], axis=1)
-    out[..., 2] = wrap_angle(out[..., 2])
+    a, b = knots[:, :-1], knots[:, 1:]  # (3, K, N)
+    out = np.empty((3, k * step + 1, n))
+    inner = out[:, :-1].reshape(3, k, step, n)
+    np.add(a[:, :, None, :], (b - a)[:, :, None, :] * frac[None, None, :, None], out=inner)  # (3, K, step, N)
+    out[:, -1] = knots[:, -1]
+    out[2] = wrap_angle(out[2])
     return out
 
 

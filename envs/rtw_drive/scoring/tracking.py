@@ -43,7 +43,7 @@ from __future__ import annotations
 import numpy as np
 
 from rtw_drive.scenes.vehicle import EGO_WHEELBASE
-from rtw_drive.scoring.geometry import interpolate_plan
+from rtw_drive.scoring.geometry import interpolate_plan_fields
 from rtw_drive.scoring.rowwise import cols_matmul
 
 X, Y, HEADING, SPEED, ACCEL, YAW_RATE, STEER, STEER_RATE, YAW_ACCEL = range(9)
@@ -117,18 +117,18 @@ _TWO_PI = 2.0 * np.pi
 def fit_profiles(poses: np.ndarray, navsim_compat: bool = True) -> tuple[np.ndarray, np.ndarray]:
     """Velocity and curvature profiles (N, M) fitted to (N, M+1, 3) reference poses (nuPlan's fits; with
     ``navsim_compat`` NAVSIM's acceleration-difference matrix, see :func:`acceleration_difference_matrix`)."""
-    vel_t, curv_t = _fit_profiles_t(np.ascontiguousarray(np.moveaxis(poses, 1, 0)), navsim_compat)
+    poses = np.asarray(poses, dtype=np.float64)
+    vel_t, curv_t = _fit_profiles_t(np.ascontiguousarray(poses.transpose(2, 1, 0)), navsim_compat)
     return vel_t.T, curv_t.T
 
 
-def _fit_profiles_t(poses_t: np.ndarray, navsim_compat: bool = True) -> tuple[np.ndarray, np.ndarray]:
-    """Time-major version: (M+1, N, 3) poses -> (M, N) velocity and curvature profiles."""
-    d = np.diff(poses_t, axis=0)
-    h = poses_t[:-1, :, 2]
-    proj = d[..., 0] * np.cos(h) + d[..., 1] * np.sin(h)  # (M, N)
+def _fit_profiles_t(poses_f: np.ndarray, navsim_compat: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """Field-major version: (3, M+1, N) x, y, heading rows -> (M, N) velocity and curvature profiles."""
+    h = poses_f[2, :-1]
+    proj = np.diff(poses_f[0], axis=0) * np.cos(h) + np.diff(poses_f[1], axis=0) * np.sin(h)  # (M, N)
     m = proj.shape[0]
     velocity = cols_matmul(_velocity_fit_matrix(m, navsim_compat), proj)  # (M, N), each plan on its own
-    dh = fast_wrap(d[..., 2])
+    dh = fast_wrap(np.diff(poses_f[2], axis=0))
     return velocity, _fit_curvature(velocity * DT, dh)
 
 
@@ -192,7 +192,7 @@ _LAT_ROWS, _LAT = _lateral_weights(TRACKING_HORIZON)
 
 def _lateral_command(lat: np.ndarray, head: np.ndarray, steer: np.ndarray, v: np.ndarray, acc: np.ndarray,
                      curv: np.ndarray) -> np.ndarray:  # fmt: skip
-    """One-step lateral LQR over the horizon, in closed form.
+    """One-step lateral LQR over the horizon, in closed form (the tracker itself calls :func:`_lateral_step`).
 
     nuPlan composes the H Euler steps x_{k+1} = A_k x_k + B u + g_k of the linear time-varying lateral model
     (lateral error, heading error, steering angle) with the velocity profile v_k = v + acc * dt * k and the
@@ -201,56 +201,94 @@ def _lateral_command(lat: np.ndarray, head: np.ndarray, steer: np.ndarray, v: np
     except the curvature terms, which are five constant weighted sums of the curvature window
     (:func:`_window_sums`, computed for every step at once by :func:`track_reference`).
     """
-    return _lateral_from_sums(lat, head, steer, v, acc, cols_matmul(_LAT_ROWS, curv))
+    weights = _step_weights(len(v))
+    weights[:, 2] = cols_matmul(_LAT_ROWS, curv)
+    return _lateral_step(lat, head, steer, v, acc, weights)
 
 
 def _window_sums(curv_prof: np.ndarray, t_len: int) -> np.ndarray:
-    """(T - 1, 5, N): the five weighted sums of the curvature window of every tracking step (each window's
-    product on its own, as :func:`_lateral_command` computes it step by step)."""
-    n_prof = curv_prof.shape[0]
-    t = np.arange(t_len - 1)
-    ref_idx = np.minimum(t + TRACKING_HORIZON, n_prof - 1)
-    rows = np.minimum(t[:, None] + np.arange(TRACKING_HORIZON)[None, :], ref_idx[:, None])  # (T - 1, H)
-    windows = np.ascontiguousarray(np.moveaxis(curv_prof[rows], 2, 1))  # (T - 1, N, H)
-    return np.moveaxis(np.matmul(_LAT_ROWS, windows[..., None])[..., 0], 1, 2)  # (T - 1, 5, N)
+    """(T - 1, N, 5): the five weighted sums of the curvature window of every tracking step (each window's
+    product on its own, as :func:`_lateral_command` computes it step by step). The windows are strided views of
+    the profile padded with its last value (a window reaching past the end repeats the last curvature)."""
+    pad = np.concatenate([curv_prof, np.repeat(curv_prof[-1:], TRACKING_HORIZON - 1, axis=0)])
+    windows = np.lib.stride_tricks.sliding_window_view(pad, TRACKING_HORIZON, axis=0)[: t_len - 1]  # (T - 1, N, H)
+    return np.matmul(_LAT_ROWS, windows[..., None])[..., 0]
 
 
-def _lateral_from_sums(lat: np.ndarray, head: np.ndarray, steer: np.ndarray, v: np.ndarray, acc: np.ndarray,
-                       sums: np.ndarray) -> np.ndarray:  # fmt: skip
-    """:func:`_lateral_command` with the curvature window's five sums given ((5, N))."""
+def _step_weights(n: int) -> np.ndarray:
+    """The (5, 3, N) weights of :func:`_lateral_step`, constant rows filled; row 2 of each takes a step's window
+    sums (``w[:, 2] = sums.T``). Rows 0-1 multiply (v, acc dt), rows 2-4 (v^2, v acc dt, (acc dt)^2)."""
     w = _LAT
-    dt, wb = DT, EGO_WHEELBASE
-    m0, m1, mc1, mc2, mc3 = sums
-    adt = acc * dt
-    va = v * acc * dt
+    out = np.empty((5, 3, n))
+    out[:, :2] = np.array([[w["k0"], w["k1"]], [w["k1"], w["k2"]], [w["c1"], w["d1"]], [w["c2"], w["d2"]],
+                           [w["c3"], w["d3"]]])[:, :, None]  # fmt: skip
+    return out
+
+
+_DT, _WB = DT, EGO_WHEELBASE
+#: Factors of the stacked rows of :func:`_lateral_step`: (sum v dt, B_heading, sum v k dt) and
+#: (sum v w dt^2, B_lateral, sum v w k dt^2).
+_SCALE_A = np.array([_DT, _DT**2 / _WB, _DT])[:, None]
+_SCALE_B = np.array([_DT**2, _DT**3 / _WB, _DT**2])[:, None]
+_abs, _max = np.abs, np.maximum.reduce
+# scalars as 0-d arrays: a numpy operation with one is faster than with a Python float, and exactly the same
+_C_DT = np.array(_DT)
+_C_WB = np.array(_WB)
+_C_R_LAT = np.array(R_LATERAL)
+_C_Q1 = np.array(Q_LATERAL[1])
+
+
+def _lateral_step(lat: np.ndarray, head: np.ndarray, steer: np.ndarray, v: np.ndarray, acc: np.ndarray,
+                  weights: np.ndarray) -> np.ndarray:  # fmt: skip
+    """:func:`_lateral_command` with the curvature window's sums given, in ``weights`` (:func:`_step_weights`).
+
+    The three sums linear in (v, acc dt) and the three quadratic ones are each computed as one stacked (3, N)
+    expression: every entry takes the same operations in the same order as written out term by term.
+    """
+    adt = acc * _C_DT
+    va = v * acc
+    va *= _C_DT
     aa = adt * adt
     vv = v * v
-    sum_vdt = dt * (v * w["k0"] + adt * w["k1"])
-    sum_vw = dt**2 * (vv * w["c1"] + va * w["c2"] + aa * w["c3"])
-    sum_vwk = dt**2 * (vv * mc1 + va * mc2 + aa * mc3)
-    sum_vk = dt * (v * m0 + adt * m1)
-    st_l = steer / wb
-    e = lat + head * sum_vdt + st_l * sum_vw - sum_vwk
-    he = head + st_l * sum_vdt - sum_vk
-    bh = dt**2 / wb * (v * w["k1"] + adt * w["k2"])
-    be = dt**3 / wb * (vv * w["d1"] + va * w["d2"] + aa * w["d3"])
+    lin = v * weights[0]
+    lin += adt * weights[1]
+    lin *= _SCALE_A  # sum_vdt = dt (v k0 + adt k1), bh = dt^2 / wb (v k1 + adt k2), sum_vk = dt (v m0 + adt m1)
+    quad = vv * weights[2]
+    quad += va * weights[3]
+    quad += aa * weights[4]
+    quad *= _SCALE_B  # sum_vw (dt^2 (v^2 c1 + v a dt c2 + (a dt)^2 c3)), be (dt^3 / wb (...)), sum_vwk (dt^2 (...))
+    sum_vdt, bh, sum_vk = lin
+    sum_vw, be, sum_vwk = quad
+    st_l = steer / _C_WB
+    e = head * sum_vdt
+    e += lat
+    e += st_l * sum_vw
+    e -= sum_vwk
+    he = st_l * sum_vdt
+    he += head
+    he -= sum_vk
     he = _wrap_small(he)
-    q0, q1, q2 = Q_LATERAL
+    q0, _, q2 = Q_LATERAL
     # (a weight of 1 multiplies exactly: skipped)
     qbe = be if q0 == 1.0 else q0 * be
-    num = qbe * e + q1 * bh * he
-    den = qbe * be + q1 * bh * bh
+    q1bh = bh * _C_Q1
+    num = qbe * e
+    num += q1bh * he
+    den = qbe * be
+    den += q1bh * bh
     if q2 != 0.0:  # the steering-angle cost (0 in nuPlan's tracker: its terms add exact zeros)
-        bs = dt * TRACKING_HORIZON
+        bs = _DT * TRACKING_HORIZON
         num = num + q2 * bs * fast_wrap(steer)
         den = den + q2 * bs * bs
-    den = den + R_LATERAL
-    return -num / den
+    den += _C_R_LAT
+    num /= den
+    return np.negative(num, out=num)
 
 
 def _wrap_small(angle: np.ndarray) -> np.ndarray:
-    """:func:`fast_wrap`, skipped where every angle is within +-3 rad (where the wrap is exactly the identity)."""
-    if angle.size and float(np.max(np.abs(angle))) < 3.0:
+    """:func:`fast_wrap`, skipped where every angle is within +-3 rad (where the wrap is exactly the identity:
+    the floor is 0 there, so the result is the same angle for angle)."""
+    if angle.size and _max(_abs(angle), axis=None) < 3.0:
         return angle
     return fast_wrap(angle)
 
@@ -281,64 +319,118 @@ def track_reference(
     :return: (N, T, 9) simulated states (see the module docstring for the field order)
     """
     reference = np.asarray(reference, dtype=np.float64)
-    n, t_len, _ = reference.shape
-    ref_t = np.ascontiguousarray(np.moveaxis(reference, 1, 0))  # (T, N, 3)
+    ref_f = np.ascontiguousarray(reference.transpose(2, 1, 0))  # (3, T, N)
+    return _track_fields(ref_f, speed, accel, yaw_rate, steering, start_pose, navsim_compat)
+
+
+def _track_fields(
+    ref_f: np.ndarray,
+    speed: np.ndarray,
+    accel: np.ndarray,
+    yaw_rate: np.ndarray,
+    steering: np.ndarray | None,
+    start_pose: np.ndarray | None,
+    navsim_compat: bool,
+) -> np.ndarray:
+    """:func:`track_reference` of field-major (3, T, N) reference poses. The simulated states are kept
+    time-major, (T, 9, N), so that a step reads and writes one contiguous block (x and y as one (2, N) pair),
+    and are laid out (N, T, 9) at the end."""
+    _, t_len, n = ref_f.shape
     speed = np.broadcast_to(np.asarray(speed, dtype=np.float64), (n,))
     accel = np.broadcast_to(np.asarray(accel, dtype=np.float64), (n,))
     yaw_rate = np.broadcast_to(np.asarray(yaw_rate, dtype=np.float64), (n,))
     steering = initial_steering(speed, yaw_rate) if steering is None else np.broadcast_to(steering, (n,))
-    vel_prof, curv_prof = _fit_profiles_t(ref_t, navsim_compat)  # (M, N)
-    n_prof = vel_prof.shape[0]
-    out = np.zeros((N_STATE_FIELDS, t_len, n))
-    start = reference[:, 0] if start_pose is None else np.broadcast_to(np.asarray(start_pose, dtype=np.float64), (n, 3))
-    x, y, h = start[:, 0].copy(), start[:, 1].copy(), start[:, 2].copy()
-    v, a, yr, st = speed.copy(), accel.copy(), yaw_rate.copy(), np.asarray(steering, dtype=np.float64).copy()
-    out[X, 0], out[Y, 0], out[HEADING, 0], out[SPEED, 0] = x, y, h, v
-    out[ACCEL, 0], out[YAW_RATE, 0], out[STEER, 0] = a, yr, st
+    out = np.empty((t_len, N_STATE_FIELDS, n))
+    first = out[0]
+    first[:] = 0.0
+    if start_pose is None:
+        first[X : HEADING + 1] = ref_f[:, 0]
+    else:
+        first[X : HEADING + 1] = np.broadcast_to(np.asarray(start_pose, dtype=np.float64), (n, 3)).T
+    first[SPEED], first[ACCEL], first[YAW_RATE], first[STEER] = speed, accel, yaw_rate, steering
     if t_len < 2:
-        return np.ascontiguousarray(np.transpose(out, (2, 1, 0)))
+        return _states_layout(out)
+    vel_prof, curv_prof = _fit_profiles_t(ref_f, navsim_compat)  # (M, N)
+    n_prof = vel_prof.shape[0]
     b_lon = TRACKING_HORIZON * DT
-    lon_gain = b_lon * Q_LONGITUDINAL / (b_lon * Q_LONGITUDINAL * b_lon + R_LONGITUDINAL)
-    acc_blend = DT / (DT + ACCEL_TIME_CONSTANT)
-    st_blend = DT / (DT + STEERING_TIME_CONSTANT)
+    neg_lon_gain = np.array(-(b_lon * Q_LONGITUDINAL / (b_lon * Q_LONGITUDINAL * b_lon + R_LONGITUDINAL)))
+    acc_blend = np.array(DT / (DT + ACCEL_TIME_CONSTANT))
+    st_blend = np.array(DT / (DT + STEERING_TIME_CONSTANT))
+    step_turn = np.array(DT / EGO_WHEELBASE)
+    neg_stop_gain = np.array(-STOPPING_GAIN)
     # what the steps read that no simulated state changes, for all steps at once
     steps = np.arange(t_len - 1)
     v_ref_all = vel_prof[np.minimum(steps + TRACKING_HORIZON, n_prof - 1)]  # (T - 1, N)
-    sums_all = _window_sums(curv_prof, t_len)  # (T - 1, 5, N)
-    rx_all, ry_all, rh_all = ref_t[:-1, :, 0], ref_t[:-1, :, 1], ref_t[:-1, :, 2]
-    c_all, s_all = np.cos(rh_all), np.sin(rh_all)
+    sums_all = _window_sums(curv_prof, t_len)  # (T - 1, N, 5)
+    weights = _step_weights(n)
+    ref_xy = ref_f[:2]  # (2, T, N)
+    rh_all = ref_f[2]
+    sc_all = np.empty((t_len - 1, 2, n))
+    np.sin(rh_all[:-1], out=sc_all[:, 0])
+    np.cos(rh_all[:-1], out=sc_all[:, 1])
     stop_ref_all = v_ref_all <= STOPPING_VELOCITY
-    any_stop_ref = stop_ref_all.any(axis=1)
-    step_turn = DT / EGO_WHEELBASE
-    tan_st = np.tan(st)
+    any_stop_ref = stop_ref_all.any(axis=1).tolist()
+    tan_st = np.tan(first[STEER])
+    cs = np.empty((2, n))
     for t in range(t_len - 1):
+        cur, o = out[t], out[t + 1]
+        h, v, a, yr, st = cur[HEADING], cur[SPEED], cur[ACCEL], cur[YAW_RATE], cur[STEER]
         v_ref = v_ref_all[t]
-        # lateral error -(x - rx) sin + (y - ry) cos, written as one subtraction (the same rounding)
-        lat = (y - ry_all[t]) * c_all[t] - (x - rx_all[t]) * s_all[t]
+        # lateral error (y - ry) cos - (x - rx) sin, the same operations as written out
+        d = cur[X : Y + 1] - ref_xy[:, t]
+        d *= sc_all[t]
+        lat = np.subtract(d[1], d[0], out=d[0])
         head = _wrap_small(h - rh_all[t])
-        acc_lqr = -lon_gain * (v - v_ref)
-        sr_lqr = _lateral_from_sums(lat, head, st, v, acc_lqr, sums_all[t])
+        acc_lqr = v - v_ref
+        acc_lqr *= neg_lon_gain
+        weights[:, 2] = sums_all[t].T
+        sr_lqr = _lateral_step(lat, head, st, v, acc_lqr, weights)
         stop = stop_ref_all[t] & (v <= STOPPING_VELOCITY) if any_stop_ref[t] else None
         if stop is not None and stop.any():
-            acc_cmd = np.where(stop, -STOPPING_GAIN * (v - v_ref), acc_lqr)
+            acc_cmd = np.where(stop, neg_stop_gain * (v - v_ref), acc_lqr)
             sr_cmd = np.where(stop, 0.0, sr_lqr)
         else:
             acc_cmd, sr_cmd = acc_lqr, sr_lqr
         # kinematic bicycle with first-order command lags
-        o = out[:, t + 1]
-        a_new = np.add(a, acc_blend * (acc_cmd - a), out=o[ACCEL])
+        lag = acc_cmd - a
+        lag *= acc_blend
+        a_new = np.add(a, lag, out=o[ACCEL])
         sr_upd = np.multiply(st_blend, sr_cmd, out=o[STEER_RATE])  # (steering after the lag - steering) / dt
-        x_next = np.add(x, v * np.cos(h) * DT, out=o[X])
-        y_next = np.add(y, v * np.sin(h) * DT, out=o[Y])
-        h_next = _wrap_small(h + v * tan_st * step_turn)
-        o[HEADING] = h_next
-        v_next = np.add(v, a_new * DT, out=o[SPEED])
-        st_next = np.clip(st + sr_upd * DT, -MAX_STEERING, MAX_STEERING, out=o[STEER])
+        np.cos(h, out=cs[0])
+        np.sin(h, out=cs[1])
+        cs *= v
+        cs *= _C_DT
+        np.add(cur[X : Y + 1], cs, out=o[X : Y + 1])
+        turn = v * tan_st
+        turn *= step_turn
+        turn += h
+        o[HEADING] = _wrap_small(turn)
+        step_v = a_new * _C_DT
+        v_next = np.add(v, step_v, out=o[SPEED])
+        step_st = sr_upd * _C_DT
+        step_st += st
+        st_next = _clip(step_st, -MAX_STEERING, MAX_STEERING, out=o[STEER])
         tan_st = np.tan(st_next)  # also the next step's
-        yr_next = np.divide(v_next * tan_st, EGO_WHEELBASE, out=o[YAW_RATE])
-        np.divide(yr_next - yr, DT, out=o[YAW_ACCEL])
-        x, y, h, v, a, yr, st = x_next, y_next, h_next, v_next, a_new, yr_next, st_next
-    return np.ascontiguousarray(np.transpose(out, (2, 1, 0)))
+        yr_next = np.multiply(v_next, tan_st, out=o[YAW_RATE])
+        yr_next /= _C_WB
+        yaw_acc = np.subtract(yr_next, yr, out=o[YAW_ACCEL])
+        yaw_acc /= _C_DT
+    return _states_layout(out)
+
+
+def _states_layout(out: np.ndarray) -> np.ndarray:
+    """(T, 9, N) time-major states -> (N, T, 9) (block by block for large N: a strided copy of the whole array at
+    once is several times slower)."""
+    t_len, f, n = out.shape
+    if n < 256:
+        return np.ascontiguousarray(out.transpose(2, 0, 1))
+    states = np.empty((n, t_len, f))
+    for t in range(t_len):
+        states[:, t] = out[t].T
+    return states
+
+
+_clip = np._core.umath.clip
 
 
 def track(
@@ -361,5 +453,5 @@ def track(
     :param navsim_compat: True for NAVSIM's speed-profile fit (quirk 1), False for nuPlan's
     :return: (N, 41, 9) tracked states
     """
-    reference = interpolate_plan(plans_world, start_pose)
-    return track_reference(reference, speed, accel, yaw_rate, steering, navsim_compat=navsim_compat)
+    return _track_fields(interpolate_plan_fields(plans_world, start_pose), speed, accel, yaw_rate, steering, None,
+                         navsim_compat)  # fmt: skip
