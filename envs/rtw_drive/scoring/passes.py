@@ -69,9 +69,11 @@ class _Geo:
 def _agent_pairs(batch: Batch, cidx: np.ndarray, centers: np.ndarray, speeds: np.ndarray, lookahead: float):
     """(plan, agent) pairs whose swept bounds come close enough to matter (broad phase): plan rows and global agent
     ids, in plan order then agent order."""
-    reach = EGO_RADIUS + np.max(np.abs(speeds), axis=1) * lookahead
-    lo = centers.min(axis=1) - reach[:, None]
-    hi = centers.max(axis=1) + reach[:, None]
+    reach = EGO_RADIUS + np.abs(speeds).max(axis=1) * lookahead
+    # per coordinate: a reduction over the middle axis of (N, T, 2) runs several times slower
+    cx, cy = centers[..., 0], centers[..., 1]
+    lo = np.stack([cx.min(axis=1), cy.min(axis=1)], axis=-1) - reach[:, None]
+    hi = np.stack([cx.max(axis=1), cy.max(axis=1)], axis=-1) + reach[:, None]
     pi, gid = batch.agents_of(cidx)
     b = batch.bounds[gid]  # (P, 4)
     r = batch.radius[gid]
@@ -292,7 +294,9 @@ def _lane_keeping(batch: Batch, cidx: np.ndarray, centers: np.ndarray, codes: np
     """LK per plan. The raster codes answer the centres far from the route centreline; the 1 m band around it is
     all boundary cells, whose centres take the exact segment test. A plan whose centre is near the line and
     outside intersections at every 10th step cannot stay far for 20 counted steps (LK = 1) and is not tested
-    further; only the others are tested at every step."""
+    further. For the others LK is bounded first with the untested steps counted as far (LK = 1 means 1 for
+    sure) and as near (LK = 0 means 0 for sure, LK being monotone in the far steps); only the plans the two
+    bounds leave open are tested at every step."""
     lab = (codes // 3**NEAR_ROUTE) % 3
     near = lab == MASK_IN
     mixed = lab == MASK_MIXED
@@ -304,11 +308,22 @@ def _lane_keeping(batch: Batch, cidx: np.ndarray, centers: np.ndarray, codes: np
     probe = np.zeros_like(mixed)
     probe[:, _LK_PROBES] = True
     exact(*np.nonzero(mixed & probe))
-    undecided = ~np.all((near & ~geo.in_inter)[:, _LK_PROBES], axis=1)
-    exact(*np.nonzero(mixed & ~probe & undecided[:, None]))
+    undecided = np.flatnonzero(~np.all((near & ~geo.in_inter)[:, _LK_PROBES], axis=1))
     out = np.ones(len(near))
-    if undecided.any():
-        out[undecided] = lane_keeping.lane_keeping(~near[undecided], geo.in_inter[undecided])
+    if not len(undecided):
+        return out
+    inter = geo.in_inter[undecided]
+    unknown = mixed[undecided] & ~probe[undecided]
+    far_at_most = ~near[undecided]  # the untested steps counted far
+    low = lane_keeping.lane_keeping(far_at_most, inter)
+    high = lane_keeping.lane_keeping(far_at_most & ~unknown, inter)  # and counted near
+    out[undecided] = low
+    open_ = (low == 0.0) & (high == 1.0)
+    if open_.any():
+        rows = undecided[open_]
+        r, c = np.nonzero(mixed[rows] & ~probe[rows])
+        exact(rows[r], c)
+        out[rows] = lane_keeping.lane_keeping(~near[rows], geo.in_inter[rows])
     return out
 
 

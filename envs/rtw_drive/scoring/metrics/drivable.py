@@ -13,7 +13,8 @@ import numpy as np
 
 def off_drivable_steps(corner_inside: np.ndarray) -> np.ndarray:
     """(N, T) True where at least one corner is outside: corner_inside is (N, T, 4) bool."""
-    return ~np.all(corner_inside, axis=-1)
+    c = corner_inside
+    return ~(c[..., 0] & c[..., 1] & c[..., 2] & c[..., 3]) if c.shape[-1] == 4 else ~np.all(c, axis=-1)
 
 
 def drivable_area_compliance(off_road: np.ndarray) -> np.ndarray:
