@@ -14,10 +14,14 @@ MAX_STEPS = 20
 
 
 def lane_keeping(far: np.ndarray, in_intersection: np.ndarray, max_steps: int = MAX_STEPS) -> np.ndarray:
-    """LK per plan from (N, T) flags "centre more than 0.5 m from the route centreline" and "in an intersection"."""
-    count = np.zeros(far.shape[0], dtype=np.int64)
-    worst = np.zeros(far.shape[0], dtype=np.int64)
-    for t in range(far.shape[1]):
-        count = np.where(in_intersection[:, t], count, np.where(far[:, t], count + 1, 0))
-        np.maximum(worst, count, out=worst)
+    """LK per plan from (N, T) flags "centre more than 0.5 m from the route centreline" and "in an intersection".
+
+    The counter of consecutive far counted steps, for all steps at once: the number of far counted steps so far
+    minus that number at the last near counted step (a reset; intersection steps change neither).
+    """
+    far = np.asarray(far, dtype=bool)
+    counted = ~np.asarray(in_intersection, dtype=bool)
+    n_far = np.cumsum(far & counted, axis=1)
+    at_reset = np.where(counted & ~far, n_far, 0)
+    worst = (n_far - np.maximum.accumulate(at_reset, axis=1)).max(axis=1, initial=0)
     return np.where(worst >= max_steps, 0.0, 1.0)
