@@ -443,6 +443,11 @@ def get_cache(scene: Scene, route_lanes: str = DEFAULT_ROUTE_LANES) -> SceneCach
     """The scene's cache for ``route_lanes``, built on first use and kept on the scene object (the second value's
     cache is derived from the first's, sharing all but its on-route parts)."""
     route_lanes = check_route_lanes(route_lanes)
+    entry = scene.__dict__.get(_CACHE_KEY)
+    if entry is not None and isinstance(entry[1], dict):  # the common case, without copying the stored dict
+        cache = entry[1].get(route_lanes)
+        if cache is not None and entry[0] == _fingerprint(scene):
+            return cache
     caches = _stored_caches(scene)
     cache = caches.get(route_lanes)
     if cache is None:

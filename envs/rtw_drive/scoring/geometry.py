@@ -111,6 +111,16 @@ def _corners(cx, cy, c, s, half_length, half_width) -> np.ndarray:
     return out
 
 
+def ego_box(poses: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Box centres (..., 2), footprint corners (..., 4, 2) and the heading's cosine and sine (...) of rear-axle
+    poses (..., >=3), each trigonometric function evaluated once (the values of :func:`ego_box_centers` and
+    :func:`ego_corners`)."""
+    c, s = np.cos(poses[..., 2]), np.sin(poses[..., 2])
+    cx = poses[..., 0] + EGO_CENTER_OFFSET * c
+    cy = poses[..., 1] + EGO_CENTER_OFFSET * s
+    return np.stack([cx, cy], axis=-1), _corners(cx, cy, c, s, EGO_HALF_LENGTH, EGO_HALF_WIDTH), c, s
+
+
 def ego_corners(poses: np.ndarray) -> np.ndarray:
     """Ego footprint corners (..., 4, 2) from rear-axle poses (..., >=3)."""
     c, s = np.cos(poses[..., 2]), np.sin(poses[..., 2])

@@ -32,6 +32,7 @@ from rtw_drive.scoring.geometry import (
     EGO_RADIUS,
     MASK_IN,
     MASK_MIXED,
+    ego_box,
     ego_box_centers,
     ego_corners,
     obb_intersect,
@@ -174,9 +175,10 @@ def _ttc(
     centers: np.ndarray,
     geo: _Geo,
     overlaps: tuple[np.ndarray, np.ndarray],
+    trig: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """TTC per plan: (PDMS: steps 0 ... 4.0 s, every agent; EPDMS: steps 0 ... 3.1 s, without the agents touching
-    the ego at t = 0)."""
+    the ego at t = 0); ``trig``: the (N, T) cosine and sine of the headings, if already computed."""
     n = states.shape[0]
     if not len(pairs.plan):
         return np.ones(n), np.ones(n)
@@ -185,7 +187,8 @@ def _ttc(
     # later (shifted views of the gathered (P, T) arrays; only close candidates are gathered)
     speed = np.abs(states[..., SPEED])
     vel = np.where(speed >= ttc.MOVING_SPEED, speed, np.nan) * DT  # NaN: not moving, never close
-    vx64, vy64 = vel * np.cos(states[..., HEADING]), vel * np.sin(states[..., HEADING])
+    cos_h, sin_h = (np.cos(states[..., HEADING]), np.sin(states[..., HEADING])) if trig is None else trig
+    vx64, vy64 = vel * cos_h, vel * sin_h
     vx, vy = vx64.astype(np.float32)[pairs.plan], vy64.astype(np.float32)[pairs.plan]
     for j, k in enumerate(ttc.PROJECTION_STEPS):
         if k == 0:  # the unmoved footprint: NC's overlaps, at the steps where the ego moves
@@ -264,8 +267,7 @@ def _red_light(batch: Batch, cidx: np.ndarray, states: np.ndarray, centers: np.n
 
 def score_batch(batch: Batch, cidx: np.ndarray, states: np.ndarray) -> dict[str, np.ndarray]:
     """Raw sub-scores (:data:`RAW_KEYS`, no EP) of tracked states (N, 41, 9); ``cidx`` indexes ``batch.caches``."""
-    centers = ego_box_centers(states)
-    corners = ego_corners(states)
+    centers, corners, cos_h, sin_h = ego_box(states)
     inside = batch.masks.contains(cidx[:, None, None], corners[..., 0], corners[..., 1], which=DRIVABLE)
     codes = batch.masks.codes(cidx[:, None], centers[..., 0], centers[..., 1])
     in_inter = batch.masks.contains(cidx[:, None], centers[..., 0], centers[..., 1], which=INTERSECTION, codes=codes)
@@ -280,7 +282,7 @@ def score_batch(batch: Batch, cidx: np.ndarray, states: np.ndarray) -> dict[str,
     out["tlc"] = traffic_light.traffic_light_compliance(_red_light(batch, cidx, states, centers))
     end = locate_on_line(batch.routes[cidx], centers[:, -1])
     out["progress"] = np.maximum(end - batch.start_progress[cidx], 0.0)
-    out["ttc"], out["ttc_epdms"] = _ttc(batch, pairs, cidx, states, centers, geo, overlaps)
+    out["ttc"], out["ttc_epdms"] = _ttc(batch, pairs, cidx, states, centers, geo, overlaps, (cos_h, sin_h))
     out["lk"] = _lane_keeping(batch, cidx, centers, codes, geo)
     out["comfort"], out["comfort_v2"] = _comfort(states)
     return out

@@ -213,11 +213,16 @@ def history_comfort(
     if past_lon.shape[-1] == 0:
         return np.ones(lon.shape[0])
     zeros = np.zeros_like(past_lon)
-    sig = comfort_signals_v2(
-        np.concatenate([past_lon, lon], axis=-1),
-        None,
-        np.concatenate([past_heading, heading], axis=-1),
-        np.concatenate([zeros, yaw_rate], axis=-1),
-        np.concatenate([zeros, yaw_accel], axis=-1),
-    )
+    lon_all = np.concatenate([past_lon, lon], axis=-1)
+    yaw_rate_all = np.concatenate([zeros, yaw_rate], axis=-1)
+    yaw_accel_all = np.concatenate([zeros, yaw_accel], axis=-1)
+    # the signals of comfort_signals_v2 (no lateral acceleration), the two yaw filters in one product
+    (lon_c,) = _filt_many(lon_all + CENTER_OFFSET * (yaw_rate_all**2 + yaw_accel_all), (ACCEL_WINDOW, 2, 0))
+    (mag_8,) = _filt_many(np.abs(lon_all), (ACCEL_WINDOW, 2, 0))
+    (jerk,) = _filt_many(mag_8, (JERK_WINDOW, 2, 1))
+    (lon_jerk,) = _filt_many(lon_c, (JERK_WINDOW, 2, 1))
+    yaw_r, yaw_a = _filt_many(unwrap(np.concatenate([past_heading, heading], axis=-1)), (YAW_WINDOW, 2, 1),
+                              (YAW_WINDOW, 3, 2))  # fmt: skip
+    sig = {"lon_accel": lon_c, "lat_accel": np.zeros_like(lon_all), "jerk": jerk, "lon_jerk": lon_jerk,
+           "yaw_rate": yaw_r, "yaw_accel": yaw_a}  # fmt: skip
     return is_comfortable(sig).astype(np.float64)
