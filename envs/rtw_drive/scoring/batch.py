@@ -50,7 +50,31 @@ _HUMAN_KEYS = ("nc", "dac", "ddc", "tlc", "ep", "ttc", "lk", "hc")
 _AGENT_FIELDS = (
     ("agent_xyhv", N_STATES * 4), ("agent_valid", N_STATES), ("agent_hl", 1), ("agent_hw", 1), ("agent_radius", 1),
     ("agent_static", 1), ("agent_first_speed", 1), ("agent_contact_t0", 1), ("agent_bounds", 4),
+    ("agent_window_bounds", None),
 )  # fmt: skip
+
+#: The broad phase's time windows (first step of each; the last runs to the end) and how many steps past its window
+#: an agent's box reaches (TTC's longest projection).
+PAIR_WINDOW_WIDTH = 5
+PAIR_WINDOW_STARTS = np.arange(0, N_STATES - 1, PAIR_WINDOW_WIDTH)
+PAIR_WINDOW_LOOKAHEAD = 9
+
+
+def agent_window_bounds(xyhv: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """(A, W, 4) bounds (x min, y min, x max, y max) of each agent's centres at the steps it is present from the
+    first step of each window of :data:`PAIR_WINDOW_STARTS` to :data:`PAIR_WINDOW_LOOKAHEAD` steps past its last
+    (an empty set gives an empty box: +inf min, -inf max)."""
+    n_t = xyhv.shape[1]
+    xs = np.where(valid, xyhv[..., 0], np.nan)
+    ys = np.where(valid, xyhv[..., 1], np.nan)
+    ends = [*PAIR_WINDOW_STARTS[1:], n_t]
+    out = np.empty((len(xyhv), len(PAIR_WINDOW_STARTS), 4))
+    for w, (t0, t1) in enumerate(zip(PAIR_WINDOW_STARTS, ends, strict=True)):
+        t1 = min(int(t1) + PAIR_WINDOW_LOOKAHEAD, n_t)
+        with np.errstate(invalid="ignore"):
+            out[:, w, 0], out[:, w, 1] = np.fmin.reduce(xs[:, t0:t1], axis=1), np.fmin.reduce(ys[:, t0:t1], axis=1)
+            out[:, w, 2], out[:, w, 3] = np.fmax.reduce(xs[:, t0:t1], axis=1), np.fmax.reduce(ys[:, t0:t1], axis=1)
+    return np.where(np.isnan(out), np.array([np.inf, np.inf, -np.inf, -np.inf]), out)
 
 
 def states_from_xyhv(xyhv: np.ndarray) -> np.ndarray:
@@ -100,10 +124,14 @@ def _variant_row(cache: SceneCache, navsim_compat: bool):
 def _agent_table(cache: SceneCache) -> np.ndarray:
     def build():
         n = len(cache.agent_hl)
-        return np.concatenate([np.asarray(getattr(cache, name), dtype=np.float64).reshape(n, width)
+        return np.concatenate([np.asarray(getattr(cache, name), dtype=np.float64).reshape(n, _agent_width(width))
                                for name, width in _AGENT_FIELDS], axis=1)  # fmt: skip
 
     return _packed(cache, "agents", build)
+
+
+def _agent_width(width: int | None) -> int:
+    return 4 * len(PAIR_WINDOW_STARTS) if width is None else width
 
 
 def _unpack(table: np.ndarray, where: tuple, cidx: np.ndarray) -> np.ndarray:
@@ -133,10 +161,11 @@ class Batch:
         self.agent_count = counts
         self.agent_offset = np.concatenate([[0], np.cumsum(counts)[:-1]]) if n_s else np.zeros(0, dtype=np.int64)
         with_agents = [c for c in caches if len(c.agent_hl)]
-        width = sum(w for _, w in _AGENT_FIELDS)
+        width = sum(_agent_width(w) for _, w in _AGENT_FIELDS)
         table = np.concatenate([_agent_table(c) for c in with_agents]) if with_agents else np.zeros((0, width))
         cols, at = {}, 0
         for name, w in _AGENT_FIELDS:
+            w = _agent_width(w)
             cols[name] = table[:, at : at + w]
             at += w
         n_a = len(table)
@@ -149,6 +178,9 @@ class Batch:
         self.first_speed = np.ascontiguousarray(cols["agent_first_speed"][:, 0])
         self.contact_t0 = cols["agent_contact_t0"][:, 0] != 0.0
         self.bounds = np.ascontiguousarray(cols["agent_bounds"])  # (A, 4) swept bounds of the centres
+        # (4, A, W): per time window of the broad phase (agent_window_bounds)
+        windows = cols["agent_window_bounds"].reshape(n_a, len(PAIR_WINDOW_STARTS), 4)
+        self.window_bounds = np.ascontiguousarray(windows.transpose(2, 0, 1))
         # float32 centres relative to each scene's ego pose, for the broad-phase distance tests only
         rel = np.concatenate([c.agent_rel32 for c in with_agents]) if with_agents else np.zeros((0, N_STATES, 2), np.float32)
         self.ax, self.ay = np.ascontiguousarray(rel[..., 0]), np.ascontiguousarray(rel[..., 1])

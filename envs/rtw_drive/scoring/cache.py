@@ -19,7 +19,7 @@ import shapely
 from rtw_drive.scenes.scene import LIGHT_RED, N_PLAN, N_STATES, Agent, Scene, TrafficLight
 from rtw_drive.scoring.aggregation import epdms_multiplier, pdms_multiplier
 from rtw_drive.scoring.arc_length import locate_on_line
-from rtw_drive.scoring.batch import ON_ROUTE, Batch, to_world
+from rtw_drive.scoring.batch import ON_ROUTE, PAIR_WINDOW_STARTS, Batch, agent_window_bounds, to_world
 from rtw_drive.scoring.geometry import (
     EGO_HALF_LENGTH,
     EGO_HALF_WIDTH,
@@ -82,6 +82,7 @@ class SceneCache:
     agent_radius: np.ndarray
     agent_bounds: np.ndarray  # (A, 4) swept bounds of the centres
     agent_rel32: np.ndarray  # (A, 41, 2) float32 centres relative to the ego pose, for culling
+    agent_window_bounds: np.ndarray  # (A, W, 4) bounds per time window of the broad phase (batch.agent_window_bounds)
     human_plan: np.ndarray  # (8, 3) ego frame
     human_ol_collide: np.ndarray  # (8,) human waypoint collisions
     past_lon: np.ndarray  # (14,) HC's past longitudinal accelerations (t = -1.5 ... -0.2 s)
@@ -143,6 +144,7 @@ def _agent_arrays(agents: list[Agent], pose: np.ndarray) -> dict[str, np.ndarray
             "agent_radius": np.zeros(0),
             "agent_bounds": np.zeros((0, 4)),
             "agent_rel32": np.zeros((0, N_STATES, 2), dtype=np.float32),
+            "agent_window_bounds": np.zeros((0, len(PAIR_WINDOW_STARTS), 4)),
         }
     xyhv = np.stack([np.asarray(a.states, dtype=np.float64) for a in agents])
     valid = np.stack([np.asarray(a.valid, dtype=bool) for a in agents])
@@ -171,6 +173,7 @@ def _agent_arrays(agents: list[Agent], pose: np.ndarray) -> dict[str, np.ndarray
         "agent_radius": np.hypot(hl, hw),
         "agent_bounds": bounds,
         "agent_rel32": (xyhv[..., :2] - pose[:2]).astype(np.float32),
+        "agent_window_bounds": agent_window_bounds(xyhv, valid),
     }
 
 

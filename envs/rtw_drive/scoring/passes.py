@@ -25,7 +25,17 @@ from rtw_drive.scenes.scene import N_PLAN, N_STATES, PLAN_STEP
 from rtw_drive.scenes.vehicle import EGO_FRONT
 from rtw_drive.scoring.aggregation import CONVENTIONS
 from rtw_drive.scoring.arc_length import locate_on_line
-from rtw_drive.scoring.batch import DRIVABLE, DT, INTERSECTION, NEAR_ROUTE, ON_ROUTE, Batch, to_world
+from rtw_drive.scoring.batch import (
+    DRIVABLE,
+    DT,
+    INTERSECTION,
+    NEAR_ROUTE,
+    ON_ROUTE,
+    PAIR_WINDOW_STARTS,
+    PAIR_WINDOW_WIDTH,
+    Batch,
+    to_world,
+)
 from rtw_drive.scoring.geometry import (
     EGO_HALF_LENGTH,
     EGO_HALF_WIDTH,
@@ -100,9 +110,56 @@ class _Pairs:
     d2: np.ndarray  # (P, T) squared centre distance at the same step
 
 
-def _gather_pairs(batch: Batch, cidx: np.ndarray, states: np.ndarray, centers: np.ndarray) -> _Pairs:
+def _near_in_windows(batch: Batch, states: np.ndarray, centers: np.ndarray, trig: tuple[np.ndarray, np.ndarray],
+                     pi: np.ndarray, gid: np.ndarray) -> np.ndarray:  # fmt: skip
+    """Which (plan, agent) pairs come close in some time window of :data:`~rtw_drive.scoring.batch.PAIR_WINDOW_STARTS`:
+    the box of the plan's centres in the window and of their TTC projections (0 ... 0.9 s ahead along the heading)
+    against the box of the agent's centres from the window's first step to 9 steps past its last, with the sum of
+    the radii and more than the float32 culls' margin. A pair that fails it has no candidate in NC's or TTC's culls."""
+    if not len(pi):
+        return np.zeros(0, dtype=bool)
+    cos_h, sin_h = trig
+    speed = np.abs(states[..., SPEED])
+    reach = np.where(speed >= ttc.MOVING_SPEED, speed, 0.0) * (DT * max(ttc.PROJECTION_STEPS))
+    near = None
+    for axis, (trig_a, lo_b, hi_b) in enumerate(((cos_h, 0, 2), (sin_h, 1, 3))):
+        ahead = reach * trig_a
+        c = centers[..., axis]
+        lo = _window_reduce(np.minimum, c + np.minimum(ahead, 0.0))[pi]  # (P, W)
+        hi = _window_reduce(np.maximum, c + np.maximum(ahead, 0.0))[pi]
+        r = (batch.radius[gid] + (EGO_RADIUS + _CULL_MARGIN + _WINDOW_SLACK))[:, None]
+        lo -= r
+        hi += r
+        ok = (lo <= batch.window_bounds[hi_b][gid]) & (hi >= batch.window_bounds[lo_b][gid])
+        near = ok if near is None else near & ok
+    return near.any(axis=1)
+
+
+def _window_reduce(fn: np.ufunc, a: np.ndarray) -> np.ndarray:
+    """``fn`` (minimum or maximum) of (N, T) values over each window of
+    :data:`~rtw_drive.scoring.batch.PAIR_WINDOW_STARTS` (equal widths, the last window to the end): (N, W), as
+    strided pairwise operations (faster than ``reduceat`` or a reduction over a short axis)."""
+    width, n_w = PAIR_WINDOW_WIDTH, len(PAIR_WINDOW_STARTS)
+    stop = width * n_w
+    out = fn(a[:, 0:stop:width], a[:, 1:stop:width])
+    for j in range(2, width):
+        fn(out, a[:, j:stop:width], out=out)
+    for t in range(stop, a.shape[1]):
+        fn(out[:, -1], a[:, t], out=out[:, -1])
+    return out
+
+
+#: Added to the culls' margin in the window test: far more than the float32 rounding of the culls' distances.
+_WINDOW_SLACK = 0.01
+
+
+def _gather_pairs(batch: Batch, cidx: np.ndarray, states: np.ndarray, centers: np.ndarray,
+                  trig: tuple[np.ndarray, np.ndarray] | None = None) -> _Pairs:  # fmt: skip
     horizon = max(ttc.PROJECTION_STEPS) * DT
     pi, gid = _agent_pairs(batch, cidx, centers, states[..., SPEED], horizon)
+    if trig is not None:  # the finer broad phase, per time window
+        keep = _near_in_windows(batch, states, centers, trig, pi, gid)
+        pi, gid = pi[keep], gid[keep]
     sc = cidx[pi]
     rel = (centers - batch.origin[cidx][:, None, :]).astype(np.float32)
     ex, ey = rel[pi, :, 0], rel[pi, :, 1]
@@ -272,7 +329,7 @@ def score_batch(batch: Batch, cidx: np.ndarray, states: np.ndarray) -> dict[str,
     codes = batch.masks.codes(cidx[:, None], centers[..., 0], centers[..., 1])
     in_inter = batch.masks.contains(cidx[:, None], centers[..., 0], centers[..., 1], which=INTERSECTION, codes=codes)
     geo = _Geo(off_road=drivable.off_drivable_steps(inside), in_inter=in_inter)
-    pairs = _gather_pairs(batch, cidx, states, centers)
+    pairs = _gather_pairs(batch, cidx, states, centers, (cos_h, sin_h))
     out = {"dac": drivable.drivable_area_compliance(geo.off_road)}
     overlaps = _overlaps(batch, pairs, states, centers)
     out["nc"], out["nc_epdms"] = _contacts(batch, pairs, states, geo, overlaps)
