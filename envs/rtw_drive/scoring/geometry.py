@@ -327,7 +327,8 @@ def polygons_mask(polygons: list[shapely.Geometry], bounds: tuple[float, float, 
     """A :class:`GridMask` for "strictly inside at least one of these polygons", each polygon tested on its own
     (NAVSIM's per-polygon ``contains``): a point on a polygon's boundary is outside it, also where two polygons
     share that boundary (the union would hold such a point). Every polygon's boundary marks mixed cells."""
-    polys = [p for p in polygons if not p.is_empty]
+    # largest first: a point is looked for in the likeliest polygon first (MaskBank.contains, _inside_any)
+    polys = sorted((p for p in polygons if not p.is_empty), key=lambda p: -p.area)
     for p in polys:
         shapely.prepare(p)
     rings = [shapely.get_coordinates(r) for p in polys for part in shapely.get_parts(p) for r in shapely.get_rings(part)]
@@ -615,5 +616,14 @@ def _inside_any(table: tuple, sidx: np.ndarray, x: np.ndarray, y: np.ndarray) ->
     q, pid = q[near], pid[near]
     out = np.zeros(len(sidx), dtype=bool)
     if len(q):
-        out[q[shapely.contains_xy(polys[pid], x[q], y[q])]] = True
+        # each point's first candidate (its scene's polygons come largest first), then the others of the points
+        # not inside it
+        first = np.ones(len(q), dtype=bool)
+        first[1:] = q[1:] != q[:-1]
+        qf = q[first]
+        out[qf[shapely.contains_xy(polys[pid[first]], x[qf], y[qf])]] = True
+        rest = ~first & ~out[q]
+        q, pid = q[rest], pid[rest]
+        if len(q):
+            out[q[shapely.contains_xy(polys[pid], x[q], y[q])]] = True
     return out
