@@ -334,8 +334,11 @@ def score_batch(batch: Batch, cidx: np.ndarray, states: np.ndarray) -> dict[str,
     overlaps = _overlaps(batch, pairs, states, centers)
     out["nc"], out["nc_epdms"] = _contacts(batch, pairs, states, geo, overlaps)
     on_route = batch.masks.contains(cidx[:, None], centers[..., 0], centers[..., 1], which=ON_ROUTE, codes=codes)
-    out["ddc"] = direction.driving_direction_compliance(direction.oncoming_distance(centers, ~on_route & ~in_inter))
-    out["ddc_v1_1"] = direction.driving_direction_compliance(direction.oncoming_distance(centers, ~on_route))
+    steps = direction.step_lengths(centers)
+    out["ddc"] = direction.driving_direction_compliance(
+        direction.oncoming_distance(centers, ~on_route & ~in_inter, steps=steps)
+    )
+    out["ddc_v1_1"] = direction.driving_direction_compliance(direction.oncoming_distance(centers, ~on_route, steps=steps))
     out["tlc"] = traffic_light.traffic_light_compliance(_red_light(batch, cidx, states, centers))
     end = locate_on_line(batch.routes[cidx], centers[:, -1])
     out["progress"] = np.maximum(end - batch.start_progress[cidx], 0.0)

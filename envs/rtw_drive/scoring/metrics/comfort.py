@@ -161,8 +161,14 @@ def comfort_flags(signals: dict[str, np.ndarray]) -> np.ndarray:
 
 
 def is_comfortable(signals: dict[str, np.ndarray]) -> np.ndarray:
-    """(N,) bool: every step within all six bounds (strict)."""
-    return comfort_flags(signals).all(axis=-1)
+    """(N,) bool: every step within all six bounds (strict); the six checks of :func:`comfort_flags` combined step
+    by step before the one reduction over the steps."""
+    lon = signals["lon_accel"]
+    ok = (lon > MIN_LON_ACCEL) & (lon < MAX_LON_ACCEL)
+    for key, bound in (("lat_accel", MAX_LAT_ACCEL), ("jerk", MAX_JERK), ("lon_jerk", MAX_LON_JERK),
+                       ("yaw_accel", MAX_YAW_ACCEL), ("yaw_rate", MAX_YAW_RATE)):  # fmt: skip
+        ok &= np.abs(signals[key]) < bound
+    return ok.all(axis=-1)
 
 
 def comfort(lon_accel: np.ndarray, lat_accel: np.ndarray | None, heading: np.ndarray) -> np.ndarray:

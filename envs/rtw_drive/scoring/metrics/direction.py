@@ -18,15 +18,24 @@ COMPLIANT_DISTANCE = 2.0
 VIOLATION_DISTANCE = 6.0
 
 
-def oncoming_distance(centers: np.ndarray, counted: np.ndarray, window: int = WINDOW_STEPS) -> np.ndarray:
+def step_lengths(centers: np.ndarray) -> np.ndarray:
+    """(N, T) length of the displacement ending at each step (0 at step 0) of (N, T, 2) centres."""
+    step = np.zeros(centers.shape[:2])
+    step[:, 1:] = np.hypot(*np.moveaxis(np.diff(centers, axis=1), -1, 0))
+    return step
+
+
+def oncoming_distance(
+    centers: np.ndarray, counted: np.ndarray, window: int = WINDOW_STEPS, steps: np.ndarray | None = None
+) -> np.ndarray:
     """Largest sum (N,) of the counted displacements over steps t - window ... t.
 
     :param centers: (N, T, 2) ego box centres
     :param counted: (N, T) True where the displacement ending at that step counts (step 0 never does)
+    :param steps: :func:`step_lengths` of ``centers``, if already computed
     """
     n, t = counted.shape
-    step = np.zeros((n, t))
-    step[:, 1:] = np.hypot(*np.moveaxis(np.diff(centers, axis=1), -1, 0))
+    step = step_lengths(centers) if steps is None else steps
     step = np.where(counted, step, 0.0)
     step[:, 0] = 0.0
     csum = np.concatenate([np.zeros((n, 1)), np.cumsum(step, axis=1)], axis=1)  # csum[:, k] = sum of step[:, :k]
