@@ -406,6 +406,7 @@ class SegmentIndex:
         # compressed rows over the non-empty cells only (sorted cell ids)
         self.keys, counts = np.unique(cells, return_counts=True)
         self.start = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+        self.counts = np.diff(self.start)  # pieces per non-empty cell (for SegmentBank)
 
     def exact(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         """The shapely path: ``dwithin`` of the points and the polylines."""
@@ -460,7 +461,7 @@ class SegmentBank:
         # global sorted keys of the non-empty cells, and their rows in the concatenated piece lists
         self.keys = np.concatenate([ix.keys + o for ix, o in zip(indices, self.cell_offset, strict=True)])
         self.lo = np.concatenate([ix.start[:-1] + o for ix, o in zip(indices, id_offset, strict=True)])
-        self.count = np.concatenate([np.diff(ix.start) for ix in indices])
+        self.count = np.concatenate([ix.counts for ix in indices])
         self.ids = np.concatenate([ix.ids for ix in indices])
         self.p0 = np.concatenate([ix.p0 for ix in indices])
         self.p1 = np.concatenate([ix.p1 for ix in indices])

@@ -127,7 +127,8 @@ def _fit_profiles_t(poses_f: np.ndarray, navsim_compat: bool = True) -> tuple[np
     h = poses_f[2, :-1]
     proj = np.diff(poses_f[0], axis=0) * np.cos(h) + np.diff(poses_f[1], axis=0) * np.sin(h)  # (M, N)
     m = proj.shape[0]
-    velocity = cols_matmul(_velocity_fit_matrix(m, navsim_compat), proj)  # (M, N), each plan on its own
+    # (M, N), each plan on its own; C order, so that the fit and the steps read contiguous rows
+    velocity = np.ascontiguousarray(cols_matmul(_velocity_fit_matrix(m, navsim_compat), proj))
     dh = fast_wrap(np.diff(poses_f[2], axis=0))
     return velocity, _fit_curvature(velocity * DT, dh)
 
