@@ -437,10 +437,10 @@ def open_loop_collisions(batch: Batch, cidx: np.ndarray, plans_ego: np.ndarray, 
     pi, gid = _agent_pairs(batch, cidx, c, np.zeros((n, 1)), 0.0)
     if not len(pi):
         return out
-    ag = batch.xyhv[gid][:, steps]  # (P, 8, 4)
+    ag = batch.xyhv[gid[:, None], steps]  # (P, 8, 4), only the waypoint steps gathered
     reach = EGO_RADIUS + batch.radius[gid][:, None]
     cp = c[pi]
-    close = batch.valid[gid][:, steps] & ((cp[..., 0] - ag[..., 0]) ** 2 + (cp[..., 1] - ag[..., 1]) ** 2 <= reach**2)
+    close = batch.valid[gid[:, None], steps] & ((cp[..., 0] - ag[..., 0]) ** 2 + (cp[..., 1] - ag[..., 1]) ** 2 <= reach**2)
     p, k = np.nonzero(close)
     if not len(p):
         return out
