@@ -534,6 +534,17 @@ class MultiMask:
         return out
 
 
+#: Base-3 digit ``which`` of every uint8 code, as a lookup table per digit (one gather instead of two integer
+#: divisions per point).
+_DIGITS = (np.arange(256)[None, :] // 3 ** np.arange(5)[:, None] % 3).astype(np.uint8)
+
+
+def code_digit(codes: np.ndarray, which: int) -> np.ndarray:
+    """Label (:data:`MASK_OUT`, :data:`MASK_IN` or :data:`MASK_MIXED`) of mask ``which`` in :class:`MultiMask`
+    codes: ``(codes // 3**which) % 3``."""
+    return _DIGITS[which][codes]
+
+
 class MaskBank:
     """Several :class:`MultiMask` (one per scene) queried in one vectorised call."""
 
@@ -586,7 +597,7 @@ class MaskBank:
         y = np.asarray(y, dtype=np.float64)
         shape = np.broadcast_shapes(np.shape(x), np.shape(idx))
         codes = self.codes(idx, x, y) if codes is None else codes
-        lab = (np.ravel(np.broadcast_to(codes, shape)) // 3**which) % 3
+        lab = code_digit(np.ravel(np.broadcast_to(codes, shape)), which)
         out = lab == MASK_IN
         slow = np.flatnonzero(lab == MASK_MIXED)
         if len(slow):

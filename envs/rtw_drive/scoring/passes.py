@@ -42,6 +42,7 @@ from rtw_drive.scoring.geometry import (
     EGO_RADIUS,
     MASK_IN,
     MASK_MIXED,
+    code_digit,
     ego_box,
     ego_box_centers,
     ego_corners,
@@ -359,7 +360,7 @@ def _lane_keeping(batch: Batch, cidx: np.ndarray, centers: np.ndarray, codes: np
     further. For the others LK is bounded first with the untested steps counted as far (LK = 1 means 1 for
     sure) and as near (LK = 0 means 0 for sure, LK being monotone in the far steps); only the plans the two
     bounds leave open are tested at every step."""
-    lab = (codes // 3**NEAR_ROUTE) % 3
+    lab = code_digit(codes, NEAR_ROUTE)
     near = lab == MASK_IN
     mixed = lab == MASK_MIXED
 
