@@ -4,7 +4,7 @@ Everything here works on numpy arrays of any leading shape, so that one call han
 scenes at once:
 
 - :func:`wrap_angle`, :func:`interpolate_plan` (8 poses plus the t = 0 pose -> 41 poses at 10 Hz: linear in
-  x, y and in the unwrapped heading);
+  x, y and in the unwrapped heading; :func:`interpolate_plan_fields` gives them field-major, as the tracker reads);
 - ego boxes from rear-axle poses (:func:`ego_box_centers`, :func:`ego_corners`; corner order front-left,
   rear-left, rear-right, front-right as nuPlan, so corners 0 and 3 span the front edge);
 - :func:`obb_intersect`: the separating-axis test for two oriented boxes (touching counts as contact);
@@ -59,18 +59,27 @@ def interpolate_plan(poses: np.ndarray, start: np.ndarray, step: int = 5) -> np.
     :param step: states between consecutive poses (5 for 0.5 s poses at 10 Hz)
     :return: (N, K * step + 1, 3) poses, heading wrapped to [-pi, pi)
     """
+    return np.ascontiguousarray(interpolate_plan_fields(poses, start, step).transpose(2, 1, 0))
+
+
+def interpolate_plan_fields(poses: np.ndarray, start: np.ndarray, step: int = 5) -> np.ndarray:
+    """:func:`interpolate_plan` laid out field-major: (3, K * step + 1, N) x, y and heading rows (the layout the
+    tracker reads; the same values)."""
     poses = np.asarray(poses, dtype=np.float64)
     n, k, _ = poses.shape
     start = np.broadcast_to(np.asarray(start, dtype=np.float64), (n, 3))
-    knots = np.concatenate([start[:, None, :], poses], axis=1)  # (N, K+1, 3)
-    heading = knots[..., 2].copy()
-    heading[:, 1:] = heading[:, :1] + np.cumsum(wrap_angle(np.diff(heading, axis=1)), axis=1)
-    knots = np.concatenate([knots[..., :2], heading[..., None]], axis=-1)
+    knots = np.empty((3, k + 1, n))  # (3, K+1, N)
+    knots[:, 0] = start.T
+    knots[:, 1:] = poses.transpose(2, 1, 0)
+    heading = knots[2]
+    heading[1:] = heading[:1] + np.cumsum(wrap_angle(np.diff(heading, axis=0)), axis=0)
     frac = np.arange(step, dtype=np.float64) / step  # (step,)
-    a, b = knots[:, :-1], knots[:, 1:]  # (N, K, 3)
-    inner = a[:, :, None, :] + (b - a)[:, :, None, :] * frac[None, None, :, None]  # (N, K, step, 3)
-    out = np.concatenate([inner.reshape(n, k * step, 3), knots[:, -1:, :]], axis=1)
-    out[..., 2] = wrap_angle(out[..., 2])
+    a, b = knots[:, :-1], knots[:, 1:]  # (3, K, N)
+    out = np.empty((3, k * step + 1, n))
+    inner = out[:, :-1].reshape(3, k, step, n)
+    np.add(a[:, :, None, :], (b - a)[:, :, None, :] * frac[None, None, :, None], out=inner)  # (3, K, step, N)
+    out[:, -1] = knots[:, -1]
+    out[2] = wrap_angle(out[2])
     return out
 
 
@@ -100,6 +109,16 @@ def _corners(cx, cy, c, s, half_length, half_width) -> np.ndarray:
     out[..., 2, 0], out[..., 2, 1] = rx - wx, ry - wy
     out[..., 3, 0], out[..., 3, 1] = fx - wx, fy - wy
     return out
+
+
+def ego_box(poses: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Box centres (..., 2), footprint corners (..., 4, 2) and the heading's cosine and sine (...) of rear-axle
+    poses (..., >=3), each trigonometric function evaluated once (the values of :func:`ego_box_centers` and
+    :func:`ego_corners`)."""
+    c, s = np.cos(poses[..., 2]), np.sin(poses[..., 2])
+    cx = poses[..., 0] + EGO_CENTER_OFFSET * c
+    cy = poses[..., 1] + EGO_CENTER_OFFSET * s
+    return np.stack([cx, cy], axis=-1), _corners(cx, cy, c, s, EGO_HALF_LENGTH, EGO_HALF_WIDTH), c, s
 
 
 def ego_corners(poses: np.ndarray) -> np.ndarray:
@@ -308,7 +327,8 @@ def polygons_mask(polygons: list[shapely.Geometry], bounds: tuple[float, float, 
     """A :class:`GridMask` for "strictly inside at least one of these polygons", each polygon tested on its own
     (NAVSIM's per-polygon ``contains``): a point on a polygon's boundary is outside it, also where two polygons
     share that boundary (the union would hold such a point). Every polygon's boundary marks mixed cells."""
-    polys = [p for p in polygons if not p.is_empty]
+    # largest first: a point is looked for in the likeliest polygon first (MaskBank.contains, _inside_any)
+    polys = sorted((p for p in polygons if not p.is_empty), key=lambda p: -p.area)
     for p in polys:
         shapely.prepare(p)
     rings = [shapely.get_coordinates(r) for p in polys for part in shapely.get_parts(p) for r in shapely.get_rings(part)]
@@ -386,6 +406,7 @@ class SegmentIndex:
         # compressed rows over the non-empty cells only (sorted cell ids)
         self.keys, counts = np.unique(cells, return_counts=True)
         self.start = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+        self.counts = np.diff(self.start)  # pieces per non-empty cell (for SegmentBank)
 
     def exact(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         """The shapely path: ``dwithin`` of the points and the polylines."""
@@ -440,7 +461,7 @@ class SegmentBank:
         # global sorted keys of the non-empty cells, and their rows in the concatenated piece lists
         self.keys = np.concatenate([ix.keys + o for ix, o in zip(indices, self.cell_offset, strict=True)])
         self.lo = np.concatenate([ix.start[:-1] + o for ix, o in zip(indices, id_offset, strict=True)])
-        self.count = np.concatenate([np.diff(ix.start) for ix in indices])
+        self.count = np.concatenate([ix.counts for ix in indices])
         self.ids = np.concatenate([ix.ids for ix in indices])
         self.p0 = np.concatenate([ix.p0 for ix in indices])
         self.p1 = np.concatenate([ix.p1 for ix in indices])
@@ -513,6 +534,17 @@ class MultiMask:
         return out
 
 
+#: Base-3 digit ``which`` of every uint8 code, as a lookup table per digit (one gather instead of two integer
+#: divisions per point).
+_DIGITS = (np.arange(256)[None, :] // 3 ** np.arange(5)[:, None] % 3).astype(np.uint8)
+
+
+def code_digit(codes: np.ndarray, which: int) -> np.ndarray:
+    """Label (:data:`MASK_OUT`, :data:`MASK_IN` or :data:`MASK_MIXED`) of mask ``which`` in :class:`MultiMask`
+    codes: ``(codes // 3**which) % 3``."""
+    return _DIGITS[which][codes]
+
+
 class MaskBank:
     """Several :class:`MultiMask` (one per scene) queried in one vectorised call."""
 
@@ -565,7 +597,7 @@ class MaskBank:
         y = np.asarray(y, dtype=np.float64)
         shape = np.broadcast_shapes(np.shape(x), np.shape(idx))
         codes = self.codes(idx, x, y) if codes is None else codes
-        lab = (np.ravel(np.broadcast_to(codes, shape)) // 3**which) % 3
+        lab = code_digit(np.ravel(np.broadcast_to(codes, shape)), which)
         out = lab == MASK_IN
         slow = np.flatnonzero(lab == MASK_MIXED)
         if len(slow):
@@ -596,5 +628,14 @@ def _inside_any(table: tuple, sidx: np.ndarray, x: np.ndarray, y: np.ndarray) ->
     q, pid = q[near], pid[near]
     out = np.zeros(len(sidx), dtype=bool)
     if len(q):
-        out[q[shapely.contains_xy(polys[pid], x[q], y[q])]] = True
+        # each point's first candidate (its scene's polygons come largest first), then the others of the points
+        # not inside it
+        first = np.ones(len(q), dtype=bool)
+        first[1:] = q[1:] != q[:-1]
+        qf = q[first]
+        out[qf[shapely.contains_xy(polys[pid[first]], x[qf], y[qf])]] = True
+        rest = ~first & ~out[q]
+        q, pid = q[rest], pid[rest]
+        if len(q):
+            out[q[shapely.contains_xy(polys[pid], x[q], y[q])]] = True
     return out

@@ -25,13 +25,25 @@ from rtw_drive.scenes.scene import N_PLAN, N_STATES, PLAN_STEP
 from rtw_drive.scenes.vehicle import EGO_FRONT
 from rtw_drive.scoring.aggregation import CONVENTIONS
 from rtw_drive.scoring.arc_length import locate_on_line
-from rtw_drive.scoring.batch import DRIVABLE, DT, INTERSECTION, NEAR_ROUTE, ON_ROUTE, Batch, to_world
+from rtw_drive.scoring.batch import (
+    DRIVABLE,
+    DT,
+    INTERSECTION,
+    NEAR_ROUTE,
+    ON_ROUTE,
+    PAIR_WINDOW_STARTS,
+    PAIR_WINDOW_WIDTH,
+    Batch,
+    to_world,
+)
 from rtw_drive.scoring.geometry import (
     EGO_HALF_LENGTH,
     EGO_HALF_WIDTH,
     EGO_RADIUS,
     MASK_IN,
     MASK_MIXED,
+    code_digit,
+    ego_box,
     ego_box_centers,
     ego_corners,
     obb_intersect,
@@ -69,9 +81,11 @@ class _Geo:
 def _agent_pairs(batch: Batch, cidx: np.ndarray, centers: np.ndarray, speeds: np.ndarray, lookahead: float):
     """(plan, agent) pairs whose swept bounds come close enough to matter (broad phase): plan rows and global agent
     ids, in plan order then agent order."""
-    reach = EGO_RADIUS + np.max(np.abs(speeds), axis=1) * lookahead
-    lo = centers.min(axis=1) - reach[:, None]
-    hi = centers.max(axis=1) + reach[:, None]
+    reach = EGO_RADIUS + np.abs(speeds).max(axis=1) * lookahead
+    # per coordinate: a reduction over the middle axis of (N, T, 2) runs several times slower
+    cx, cy = centers[..., 0], centers[..., 1]
+    lo = np.stack([cx.min(axis=1), cy.min(axis=1)], axis=-1) - reach[:, None]
+    hi = np.stack([cx.max(axis=1), cy.max(axis=1)], axis=-1) + reach[:, None]
     pi, gid = batch.agents_of(cidx)
     b = batch.bounds[gid]  # (P, 4)
     r = batch.radius[gid]
@@ -97,9 +111,56 @@ class _Pairs:
     d2: np.ndarray  # (P, T) squared centre distance at the same step
 
 
-def _gather_pairs(batch: Batch, cidx: np.ndarray, states: np.ndarray, centers: np.ndarray) -> _Pairs:
+def _near_in_windows(batch: Batch, states: np.ndarray, centers: np.ndarray, trig: tuple[np.ndarray, np.ndarray],
+                     pi: np.ndarray, gid: np.ndarray) -> np.ndarray:  # fmt: skip
+    """Which (plan, agent) pairs come close in some time window of :data:`~rtw_drive.scoring.batch.PAIR_WINDOW_STARTS`:
+    the box of the plan's centres in the window and of their TTC projections (0 ... 0.9 s ahead along the heading)
+    against the box of the agent's centres from the window's first step to 9 steps past its last, with the sum of
+    the radii and more than the float32 culls' margin. A pair that fails it has no candidate in NC's or TTC's culls."""
+    if not len(pi):
+        return np.zeros(0, dtype=bool)
+    cos_h, sin_h = trig
+    speed = np.abs(states[..., SPEED])
+    reach = np.where(speed >= ttc.MOVING_SPEED, speed, 0.0) * (DT * max(ttc.PROJECTION_STEPS))
+    near = None
+    for axis, (trig_a, lo_b, hi_b) in enumerate(((cos_h, 0, 2), (sin_h, 1, 3))):
+        ahead = reach * trig_a
+        c = centers[..., axis]
+        lo = _window_reduce(np.minimum, c + np.minimum(ahead, 0.0))[pi]  # (P, W)
+        hi = _window_reduce(np.maximum, c + np.maximum(ahead, 0.0))[pi]
+        r = (batch.radius[gid] + (EGO_RADIUS + _CULL_MARGIN + _WINDOW_SLACK))[:, None]
+        lo -= r
+        hi += r
+        ok = (lo <= batch.window_bounds[hi_b][gid]) & (hi >= batch.window_bounds[lo_b][gid])
+        near = ok if near is None else near & ok
+    return near.any(axis=1)
+
+
+def _window_reduce(fn: np.ufunc, a: np.ndarray) -> np.ndarray:
+    """``fn`` (minimum or maximum) of (N, T) values over each window of
+    :data:`~rtw_drive.scoring.batch.PAIR_WINDOW_STARTS` (equal widths, the last window to the end): (N, W), as
+    strided pairwise operations (faster than ``reduceat`` or a reduction over a short axis)."""
+    width, n_w = PAIR_WINDOW_WIDTH, len(PAIR_WINDOW_STARTS)
+    stop = width * n_w
+    out = fn(a[:, 0:stop:width], a[:, 1:stop:width])
+    for j in range(2, width):
+        fn(out, a[:, j:stop:width], out=out)
+    for t in range(stop, a.shape[1]):
+        fn(out[:, -1], a[:, t], out=out[:, -1])
+    return out
+
+
+#: Added to the culls' margin in the window test: far more than the float32 rounding of the culls' distances.
+_WINDOW_SLACK = 0.01
+
+
+def _gather_pairs(batch: Batch, cidx: np.ndarray, states: np.ndarray, centers: np.ndarray,
+                  trig: tuple[np.ndarray, np.ndarray] | None = None) -> _Pairs:  # fmt: skip
     horizon = max(ttc.PROJECTION_STEPS) * DT
     pi, gid = _agent_pairs(batch, cidx, centers, states[..., SPEED], horizon)
+    if trig is not None:  # the finer broad phase, per time window
+        keep = _near_in_windows(batch, states, centers, trig, pi, gid)
+        pi, gid = pi[keep], gid[keep]
     sc = cidx[pi]
     rel = (centers - batch.origin[cidx][:, None, :]).astype(np.float32)
     ex, ey = rel[pi, :, 0], rel[pi, :, 1]
@@ -172,9 +233,10 @@ def _ttc(
     centers: np.ndarray,
     geo: _Geo,
     overlaps: tuple[np.ndarray, np.ndarray],
+    trig: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """TTC per plan: (PDMS: steps 0 ... 4.0 s, every agent; EPDMS: steps 0 ... 3.1 s, without the agents touching
-    the ego at t = 0)."""
+    the ego at t = 0); ``trig``: the (N, T) cosine and sine of the headings, if already computed."""
     n = states.shape[0]
     if not len(pairs.plan):
         return np.ones(n), np.ones(n)
@@ -183,7 +245,8 @@ def _ttc(
     # later (shifted views of the gathered (P, T) arrays; only close candidates are gathered)
     speed = np.abs(states[..., SPEED])
     vel = np.where(speed >= ttc.MOVING_SPEED, speed, np.nan) * DT  # NaN: not moving, never close
-    vx64, vy64 = vel * np.cos(states[..., HEADING]), vel * np.sin(states[..., HEADING])
+    cos_h, sin_h = (np.cos(states[..., HEADING]), np.sin(states[..., HEADING])) if trig is None else trig
+    vx64, vy64 = vel * cos_h, vel * sin_h
     vx, vy = vx64.astype(np.float32)[pairs.plan], vy64.astype(np.float32)[pairs.plan]
     for j, k in enumerate(ttc.PROJECTION_STEPS):
         if k == 0:  # the unmoved footprint: NC's overlaps, at the steps where the ego moves
@@ -262,23 +325,25 @@ def _red_light(batch: Batch, cidx: np.ndarray, states: np.ndarray, centers: np.n
 
 def score_batch(batch: Batch, cidx: np.ndarray, states: np.ndarray) -> dict[str, np.ndarray]:
     """Raw sub-scores (:data:`RAW_KEYS`, no EP) of tracked states (N, 41, 9); ``cidx`` indexes ``batch.caches``."""
-    centers = ego_box_centers(states)
-    corners = ego_corners(states)
+    centers, corners, cos_h, sin_h = ego_box(states)
     inside = batch.masks.contains(cidx[:, None, None], corners[..., 0], corners[..., 1], which=DRIVABLE)
     codes = batch.masks.codes(cidx[:, None], centers[..., 0], centers[..., 1])
     in_inter = batch.masks.contains(cidx[:, None], centers[..., 0], centers[..., 1], which=INTERSECTION, codes=codes)
     geo = _Geo(off_road=drivable.off_drivable_steps(inside), in_inter=in_inter)
-    pairs = _gather_pairs(batch, cidx, states, centers)
+    pairs = _gather_pairs(batch, cidx, states, centers, (cos_h, sin_h))
     out = {"dac": drivable.drivable_area_compliance(geo.off_road)}
     overlaps = _overlaps(batch, pairs, states, centers)
     out["nc"], out["nc_epdms"] = _contacts(batch, pairs, states, geo, overlaps)
     on_route = batch.masks.contains(cidx[:, None], centers[..., 0], centers[..., 1], which=ON_ROUTE, codes=codes)
-    out["ddc"] = direction.driving_direction_compliance(direction.oncoming_distance(centers, ~on_route & ~in_inter))
-    out["ddc_v1_1"] = direction.driving_direction_compliance(direction.oncoming_distance(centers, ~on_route))
+    steps = direction.step_lengths(centers)
+    out["ddc"] = direction.driving_direction_compliance(
+        direction.oncoming_distance(centers, ~on_route & ~in_inter, steps=steps)
+    )
+    out["ddc_v1_1"] = direction.driving_direction_compliance(direction.oncoming_distance(centers, ~on_route, steps=steps))
     out["tlc"] = traffic_light.traffic_light_compliance(_red_light(batch, cidx, states, centers))
     end = locate_on_line(batch.routes[cidx], centers[:, -1])
     out["progress"] = np.maximum(end - batch.start_progress[cidx], 0.0)
-    out["ttc"], out["ttc_epdms"] = _ttc(batch, pairs, cidx, states, centers, geo, overlaps)
+    out["ttc"], out["ttc_epdms"] = _ttc(batch, pairs, cidx, states, centers, geo, overlaps, (cos_h, sin_h))
     out["lk"] = _lane_keeping(batch, cidx, centers, codes, geo)
     out["comfort"], out["comfort_v2"] = _comfort(states)
     return out
@@ -292,8 +357,10 @@ def _lane_keeping(batch: Batch, cidx: np.ndarray, centers: np.ndarray, codes: np
     """LK per plan. The raster codes answer the centres far from the route centreline; the 1 m band around it is
     all boundary cells, whose centres take the exact segment test. A plan whose centre is near the line and
     outside intersections at every 10th step cannot stay far for 20 counted steps (LK = 1) and is not tested
-    further; only the others are tested at every step."""
-    lab = (codes // 3**NEAR_ROUTE) % 3
+    further. For the others LK is bounded first with the untested steps counted as far (LK = 1 means 1 for
+    sure) and as near (LK = 0 means 0 for sure, LK being monotone in the far steps); only the plans the two
+    bounds leave open are tested at every step."""
+    lab = code_digit(codes, NEAR_ROUTE)
     near = lab == MASK_IN
     mixed = lab == MASK_MIXED
 
@@ -304,11 +371,22 @@ def _lane_keeping(batch: Batch, cidx: np.ndarray, centers: np.ndarray, codes: np
     probe = np.zeros_like(mixed)
     probe[:, _LK_PROBES] = True
     exact(*np.nonzero(mixed & probe))
-    undecided = ~np.all((near & ~geo.in_inter)[:, _LK_PROBES], axis=1)
-    exact(*np.nonzero(mixed & ~probe & undecided[:, None]))
+    undecided = np.flatnonzero(~np.all((near & ~geo.in_inter)[:, _LK_PROBES], axis=1))
     out = np.ones(len(near))
-    if undecided.any():
-        out[undecided] = lane_keeping.lane_keeping(~near[undecided], geo.in_inter[undecided])
+    if not len(undecided):
+        return out
+    inter = geo.in_inter[undecided]
+    unknown = mixed[undecided] & ~probe[undecided]
+    far_at_most = ~near[undecided]  # the untested steps counted far
+    low = lane_keeping.lane_keeping(far_at_most, inter)
+    high = lane_keeping.lane_keeping(far_at_most & ~unknown, inter)  # and counted near
+    out[undecided] = low
+    open_ = (low == 0.0) & (high == 1.0)
+    if open_.any():
+        rows = undecided[open_]
+        r, c = np.nonzero(mixed[rows] & ~probe[rows])
+        exact(rows[r], c)
+        out[rows] = lane_keeping.lane_keeping(~near[rows], geo.in_inter[rows])
     return out
 
 
@@ -360,10 +438,10 @@ def open_loop_collisions(batch: Batch, cidx: np.ndarray, plans_ego: np.ndarray, 
     pi, gid = _agent_pairs(batch, cidx, c, np.zeros((n, 1)), 0.0)
     if not len(pi):
         return out
-    ag = batch.xyhv[gid][:, steps]  # (P, 8, 4)
+    ag = batch.xyhv[gid[:, None], steps]  # (P, 8, 4), only the waypoint steps gathered
     reach = EGO_RADIUS + batch.radius[gid][:, None]
     cp = c[pi]
-    close = batch.valid[gid][:, steps] & ((cp[..., 0] - ag[..., 0]) ** 2 + (cp[..., 1] - ag[..., 1]) ** 2 <= reach**2)
+    close = batch.valid[gid[:, None], steps] & ((cp[..., 0] - ag[..., 0]) ** 2 + (cp[..., 1] - ag[..., 1]) ** 2 <= reach**2)
     p, k = np.nonzero(close)
     if not len(p):
         return out

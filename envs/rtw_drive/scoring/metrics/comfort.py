@@ -161,8 +161,14 @@ def comfort_flags(signals: dict[str, np.ndarray]) -> np.ndarray:
 
 
 def is_comfortable(signals: dict[str, np.ndarray]) -> np.ndarray:
-    """(N,) bool: every step within all six bounds (strict)."""
-    return comfort_flags(signals).all(axis=-1)
+    """(N,) bool: every step within all six bounds (strict); the six checks of :func:`comfort_flags` combined step
+    by step before the one reduction over the steps."""
+    lon = signals["lon_accel"]
+    ok = (lon > MIN_LON_ACCEL) & (lon < MAX_LON_ACCEL)
+    for key, bound in (("lat_accel", MAX_LAT_ACCEL), ("jerk", MAX_JERK), ("lon_jerk", MAX_LON_JERK),
+                       ("yaw_accel", MAX_YAW_ACCEL), ("yaw_rate", MAX_YAW_RATE)):  # fmt: skip
+        ok &= np.abs(signals[key]) < bound
+    return ok.all(axis=-1)
 
 
 def comfort(lon_accel: np.ndarray, lat_accel: np.ndarray | None, heading: np.ndarray) -> np.ndarray:
@@ -213,11 +219,16 @@ def history_comfort(
     if past_lon.shape[-1] == 0:
         return np.ones(lon.shape[0])
     zeros = np.zeros_like(past_lon)
-    sig = comfort_signals_v2(
-        np.concatenate([past_lon, lon], axis=-1),
-        None,
-        np.concatenate([past_heading, heading], axis=-1),
-        np.concatenate([zeros, yaw_rate], axis=-1),
-        np.concatenate([zeros, yaw_accel], axis=-1),
-    )
+    lon_all = np.concatenate([past_lon, lon], axis=-1)
+    yaw_rate_all = np.concatenate([zeros, yaw_rate], axis=-1)
+    yaw_accel_all = np.concatenate([zeros, yaw_accel], axis=-1)
+    # the signals of comfort_signals_v2 (no lateral acceleration), the two yaw filters in one product
+    (lon_c,) = _filt_many(lon_all + CENTER_OFFSET * (yaw_rate_all**2 + yaw_accel_all), (ACCEL_WINDOW, 2, 0))
+    (mag_8,) = _filt_many(np.abs(lon_all), (ACCEL_WINDOW, 2, 0))
+    (jerk,) = _filt_many(mag_8, (JERK_WINDOW, 2, 1))
+    (lon_jerk,) = _filt_many(lon_c, (JERK_WINDOW, 2, 1))
+    yaw_r, yaw_a = _filt_many(unwrap(np.concatenate([past_heading, heading], axis=-1)), (YAW_WINDOW, 2, 1),
+                              (YAW_WINDOW, 3, 2))  # fmt: skip
+    sig = {"lon_accel": lon_c, "lat_accel": np.zeros_like(lon_all), "jerk": jerk, "lon_jerk": lon_jerk,
+           "yaw_rate": yaw_r, "yaw_accel": yaw_a}  # fmt: skip
     return is_comfortable(sig).astype(np.float64)
