@@ -204,6 +204,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--gen-scenes", type=int, default=1024, help="scenes generated for the generation rate (--extras)")
     parser.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
+    if args.scenes_from is not None:  # the workers run in a temporary folder
+        args.scenes_from = os.path.abspath(args.scenes_from)
     for text in args.shapes:
         _parse_shape(text)
     if args.worker:
