@@ -112,3 +112,16 @@ def write_text(path: str, text: str) -> None:
     """Write ``text`` to ``path`` atomically (:func:`atomic_file`)."""
     with atomic_file(path) as tmp, open(tmp, "w") as f:
         f.write(text)
+
+
+def save_figure(fig: Any, path: str, dpi: int) -> str:
+    """Save a matplotlib figure to ``path`` atomically (:func:`atomic_file`; the format from the path's suffix) and
+    close it, also when saving fails; returns ``path``."""
+    import matplotlib.pyplot as plt
+
+    try:
+        with atomic_file(path, suffix=os.path.splitext(path)[1]) as tmp:
+            fig.savefig(tmp, dpi=dpi)
+    finally:
+        plt.close(fig)
+    return path

@@ -7,11 +7,12 @@ sampled plans on rtw_drive bird's-eye views.
 
 from __future__ import annotations
 
-import os
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 import numpy as np
+
+from sb3_rtw.experiments.common import save_figure
 
 #: the PDMS table's columns (NAVSIM v1), then EPDMS (NAVSIM v2, human filter on)
 TABLE_COLUMNS: tuple[tuple[str, str], ...] = (
@@ -138,10 +139,7 @@ def plot_stage_evolution(
     if title:
         fig.suptitle(title, x=0.01, ha="left")
     fig.tight_layout(rect=(0, 0, 1, 0.92))
-    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path, dpi=120)
 
 
 def _score_caption(name: str, scores: Mapping[str, float] | None) -> str:
@@ -203,10 +201,7 @@ def plot_bev_panels(
             if j == 0 and scene_labels is not None:
                 ax.set_ylabel(scene_labels[i], fontsize=8)
     fig.tight_layout()
-    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path, dpi=100)
 
 
 def driving_plan_renderer(

@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from sb3_rtw.experiments.common import atomic_file, write_text
+from sb3_rtw.experiments.common import save_figure, write_text
 from sb3_rtw.experiments.recipe_table.config import (
     BASELINES,
     METRIC_TITLES,
@@ -445,12 +445,7 @@ def plot_recipe_curves(summary: Mapping[str, Any], path: str, metrics: Sequence[
         fontsize=10,
     )
     fig.tight_layout()
-    try:
-        with atomic_file(path, suffix=".png") as tmp:
-            fig.savefig(tmp, dpi=110)
-    finally:
-        plt.close(fig)
-    return path
+    return save_figure(fig, path, dpi=110)
 
 
 def plot_recipe_radar(
@@ -485,9 +480,4 @@ def plot_recipe_radar(
     )
     ax.legend(fontsize=7, loc="upper right", bbox_to_anchor=(1.35, 1.1))
     fig.tight_layout()
-    try:
-        with atomic_file(path, suffix=".png") as tmp:
-            fig.savefig(tmp, dpi=110)
-    finally:
-        plt.close(fig)
-    return path
+    return save_figure(fig, path, dpi=110)

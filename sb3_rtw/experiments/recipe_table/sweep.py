@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from sb3_rtw.experiments.common import atomic_file
+from sb3_rtw.experiments.common import save_figure
 from sb3_rtw.experiments.recipe_table.config import RecipesConfig, sft_path
 from sb3_rtw.experiments.recipe_table.report import _title, run_recipes, write_outputs
 
@@ -216,12 +216,7 @@ def plot_sweep(result: Mapping[str, Any], path: str, metric: str = "pdms") -> st
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7)
     fig.tight_layout()
-    try:
-        with atomic_file(path, suffix=".png") as tmp:
-            fig.savefig(tmp, dpi=110)
-    finally:
-        plt.close(fig)
-    return path
+    return save_figure(fig, path, dpi=110)
 
 
 __all__ = ["SWEEP_OPTIONS", "plot_sweep", "regime_reading", "run_sweep", "sweep_markdown"]
