@@ -969,9 +969,9 @@ class _RolloutGroups:
         index = np.fromiter((episode for episode, _ in rows), dtype=np.int64, count=len(rows))
         for key in dict.fromkeys(key for _, row in rows for key in row):
             values = [row.get(key) for _, row in rows]
-            try:
+            try:  # (numpy reads None as NaN: those episodes lack the key, as a missing key does)
                 numbers = np.asarray(values, dtype=np.float64)
-                keep = np.ones(len(rows), dtype=bool)
+                keep = np.fromiter((value is not None for value in values), dtype=bool, count=len(values))
             except (TypeError, ValueError):  # a missing or non-numeric entry: element by element
                 numbers, keep = np.full(len(rows), np.nan), np.zeros(len(rows), dtype=bool)
                 for i, value in enumerate(values):

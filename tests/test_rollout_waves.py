@@ -65,6 +65,8 @@ def test_rollout_envs_defaults():
 def test_n_envs_must_be_positive(config):
     with pytest.raises(ValueError, match="n_envs"):
         config(n_envs=0)
+    with pytest.raises(TypeError):  # only n_envs may be None
+        config(batch_size=None)
 
 
 def test_end_episodes_stores_the_numeric_metrics_of_a_wave_at_once():
@@ -78,6 +80,7 @@ def test_end_episodes_stores_the_numeric_metrics_of_a_wave_at_once():
         None,  # an episode whose info has no metrics
         {"pdms": 1.0, "extra": 2.0, "safe": np.bool_(True), "scene_id": "ghi"},
     ]
+    rows[3]["unset"] = None  # a key whose only value is None is not a metric
     groups.end_episodes(np.array([0, 1, 2, 3]), rows)
     metrics = groups.metrics()
     assert sorted(metrics) == ["extra", "nc", "pdms", "safe"]  # the string key is not a metric

@@ -171,7 +171,7 @@ class DemoConfig:
         if self.planner not in PLANNERS:
             raise ValueError(f"planner must be one of {sorted(PLANNERS)}, got {self.planner!r}")
         for name in ("n_envs", "sft_scenes", "sft_epochs", "rl_scenes", "batch_size", "eval_scenes"):
-            if getattr(self, name) is not None and int(getattr(self, name)) < 1:
+            if (name != "n_envs" or self.n_envs is not None) and int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         for name in ("run_epochs", "walk_epochs"):
             if not float(getattr(self, name)) > 0:

@@ -207,7 +207,7 @@ class RecipesConfig:
         if self.baseline_epochs is not None and not self.baseline_epochs > 0:
             raise ValueError(f"baseline_epochs must be a positive number or None, got {self.baseline_epochs!r}")
         for name in ("curve_scenes", "evals_per_epoch", "rl_scenes", "n_envs", "batch_size", "minibatch_size", "n_epochs"):
-            if getattr(self, name) is not None and int(getattr(self, name)) < 1:
+            if (name != "n_envs" or self.n_envs is not None) and int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be a positive integer, got {getattr(self, name)!r}")
         for name in ("sft_scenes", "sft_epochs", "sft_batch_size", "threads"):
             if int(getattr(self, name)) < 1:
