@@ -1,13 +1,25 @@
 """Tests of the batched LQR tracker and kinematic bicycle (docs/scoring.md section 2)."""
 
+import os
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 from rtw_drive.scenes.vehicle import EGO_WHEELBASE
-from rtw_drive.scoring import tracking
+from rtw_drive.scoring import kernels, tracking
 from rtw_drive.scoring.geometry import interpolate_plan, wrap_angle
 from rtw_drive.scoring.tracking import ACCEL, HEADING, SPEED, STEER, YAW_RATE, X, Y, track, track_reference
 
 DT = 0.1
+
+
+@pytest.fixture(params=kernels.BACKENDS)
+def backend(request):
+    """Run a test with the compiled kernels and with the numpy code."""
+    previous = kernels.set_backend(request.param)
+    yield request.param
+    kernels.set_backend(previous)
 
 
 def _slow_profiles(poses: np.ndarray, navsim_compat: bool = False) -> tuple[np.ndarray, np.ndarray]:
@@ -133,7 +145,7 @@ def test_quirk_changes_the_tracked_path_of_an_extreme_plan():
 
 
 @pytest.mark.parametrize("navsim_compat", [True, False])
-def test_batched_equals_step_by_step_reference(navsim_compat):
+def test_batched_equals_step_by_step_reference(navsim_compat, backend):
     rng = np.random.default_rng(1)
     speeds = np.array([0.0, 0.1, 5.0, 12.0, 20.0])
     plans = _arc_plans([0.0, 0.05, 6.0, 10.0, 22.0], [0.0, 0.0, 0.03, -0.02, 0.005], accel=0.3)
@@ -149,14 +161,51 @@ def test_batched_equals_step_by_step_reference(navsim_compat):
         np.testing.assert_allclose(out[i][:, fields], slow, atol=1e-7)
 
 
-def test_batched_equals_one_by_one():
+def test_batched_equals_one_by_one(backend):
     rng = np.random.default_rng(2)
     plans = _arc_plans([4.0, 9.0, 15.0, 0.0], [0.01, -0.03, 0.0, 0.0]) + rng.normal(0, 0.2, (4, 8, 3))
     speeds, accel, yr = np.array([4.0, 9.0, 15.0, 0.0]), np.array([0.0, 1.0, -2.0, 0.0]), np.array([0.0, -0.2, 0.0, 0.0])
     batched = track(plans, np.array([1.0, 2.0, 0.3]), speeds, accel, yr)
     for i in range(len(plans)):
         single = track(plans[i : i + 1], np.array([1.0, 2.0, 0.3]), speeds[i : i + 1], accel[i : i + 1], yr[i : i + 1])
-        np.testing.assert_allclose(batched[i], single[0], atol=1e-12)
+        if backend == "numba":  # plan by plan: the same operations whatever the batch
+            np.testing.assert_array_equal(batched[i], single[0])
+        else:
+            np.testing.assert_allclose(batched[i], single[0], atol=1e-12)
+
+
+def _random_tracking_inputs(n: int, seed: int) -> tuple:
+    """Plans over the range the scorer sees: moving and stopped, straight and turning, feasible and not."""
+    rng = np.random.default_rng(seed)
+    plans = np.cumsum(rng.uniform(0.0, 3.0, (n, 8, 3)) * [1.0, 0.3, 0.05], axis=1)
+    plans[..., 2] = rng.normal(0.0, 0.3, (n, 8))
+    speed, accel, yaw_rate = rng.uniform(0.0, 15.0, n), rng.normal(0.0, 1.0, n), rng.normal(0.0, 0.2, n)
+    plans[: n // 8] *= 0.01  # (almost) standing still: the stopping controller
+    speed[: n // 8] = rng.uniform(0.0, 0.3, n // 8)
+    plans[n // 8 : n // 4, :, 2] += np.pi * rng.choice([-1.0, 1.0], (n // 4 - n // 8, 1))  # headings near +-pi
+    return plans, rng.normal(0.0, 50.0, (n, 3)), speed, accel, yaw_rate
+
+
+@pytest.mark.parametrize("navsim_compat", [True, False])
+def test_compiled_kernel_matches_numpy(navsim_compat):
+    """The compiled tracker and the numpy one agree to the last bits (only sin, cos and tan may round
+    differently), states and derived fields alike, over moving, stopped, wrapping and infeasible plans."""
+    plans, start, speed, accel, yaw_rate = _random_tracking_inputs(400, 3)
+    out = {}
+    for name in kernels.BACKENDS:
+        previous = kernels.set_backend(name)
+        try:
+            out[name] = track(plans, start, speed, accel, yaw_rate, navsim_compat=navsim_compat)
+        finally:
+            kernels.set_backend(previous)
+    np.testing.assert_allclose(out["numba"], out["numpy"], rtol=1e-9, atol=1e-9)
+    assert (out["numba"] == out["numpy"]).mean() > 0.5  # most entries bit for bit
+
+
+def test_set_backend_names_the_choices():
+    with pytest.raises(ValueError, match=r"backend must be one of \('numba', 'numpy'\), got 'c'"):
+        kernels.set_backend("c")
+    assert kernels.backend() in kernels.BACKENDS
 
 
 @pytest.mark.parametrize("curvature", [0.0, 0.02, -0.04])
@@ -207,3 +256,13 @@ def test_track_reference_start_pose_differs_from_reference():
     out = track_reference(ref, np.array([8.0]), np.array([0.0]), np.array([0.0]), start_pose=np.array([0.0, 1.0, 0.0]))[0]
     assert out[0, Y] == 1.0
     assert abs(out[-1, Y]) < abs(out[0, Y])  # converges towards the reference
+
+
+def test_backend_from_the_environment():
+    code = "from rtw_drive.scoring import kernels; print(kernels.backend())"
+    env = {**os.environ, "RTW_DRIVE_KERNELS": "numpy"}
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "numpy"
+    env["RTW_DRIVE_KERNELS"] = "fortran"
+    bad = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
+    assert bad.returncode != 0 and "RTW_DRIVE_KERNELS must be one of ('numba', 'numpy'), got 'fortran'" in bad.stderr

@@ -43,6 +43,7 @@ from __future__ import annotations
 import numpy as np
 
 from rtw_drive.scenes.vehicle import EGO_WHEELBASE
+from rtw_drive.scoring import kernels
 from rtw_drive.scoring.geometry import interpolate_plan_fields
 from rtw_drive.scoring.rowwise import cols_matmul
 
@@ -351,6 +352,15 @@ def _track_fields(
     first[SPEED], first[ACCEL], first[YAW_RATE], first[STEER] = speed, accel, yaw_rate, steering
     if t_len < 2:
         return _states_layout(out)
+    if kernels.backend() == "numba":
+        sc = np.empty((t_len - 1, 2, n))  # sine and cosine of the reference headings, for the fit and the steps
+        np.sin(ref_f[2, :-1], out=sc[:, 0])
+        np.cos(ref_f[2, :-1], out=sc[:, 1])
+        proj = np.diff(ref_f[0], axis=0) * sc[:, 1] + np.diff(ref_f[1], axis=0) * sc[:, 0]  # as _fit_profiles_t
+        velocity = np.ascontiguousarray(cols_matmul(_velocity_fit_matrix(t_len - 1, navsim_compat), proj))
+        states = np.empty((n, t_len, N_STATE_FIELDS))
+        _track_kernel(ref_f, sc, velocity, fast_wrap(np.diff(ref_f[2], axis=0)), first, _LAT_ROWS, states)
+        return states
     vel_prof, curv_prof = _fit_profiles_t(ref_f, navsim_compat)  # (M, N)
     n_prof = vel_prof.shape[0]
     b_lon = TRACKING_HORIZON * DT
@@ -456,3 +466,127 @@ def track(
     """
     return _track_fields(interpolate_plan_fields(plans_world, start_pose), speed, accel, yaw_rate, steering, None,
                          navsim_compat)  # fmt: skip
+
+
+# Python floats of the kernel (numba reads module globals as compile-time constants); each the same value as the
+# numpy code's constant it replaces
+_K_MU = CURVATURE_RATE_PENALTY / DT**2
+_K_MU2 = _K_MU * 2.0
+_K_FIRST = INITIAL_CURVATURE_PENALTY - _K_MU
+_K_NEG_LON_GAIN = -(TRACKING_HORIZON * DT * Q_LONGITUDINAL / (TRACKING_HORIZON * DT * Q_LONGITUDINAL * TRACKING_HORIZON * DT
+                                                             + R_LONGITUDINAL))  # fmt: skip
+_K_ACC_BLEND = DT / (DT + ACCEL_TIME_CONSTANT)
+_K_ST_BLEND = DT / (DT + STEERING_TIME_CONSTANT)
+_K_STEP_TURN = DT / EGO_WHEELBASE
+_K_A0, _K_A1, _K_A2 = (float(v) for v in _SCALE_A[:, 0])
+_K_B0, _K_B1, _K_B2 = (float(v) for v in _SCALE_B[:, 0])
+_K_W = tuple(float(_LAT[k]) for k in ("k0", "k1", "k2", "c1", "c2", "c3", "d1", "d2", "d3"))
+_K_Q1 = float(Q_LATERAL[1])
+_K_MAX_STEER = float(MAX_STEERING)
+_K_PI, _K_TWO_PI = float(np.pi), float(_TWO_PI)
+assert Q_LATERAL[0] == 1.0 and Q_LATERAL[2] == 0.0, "the kernel writes out nuPlan's lateral costs (1, 10, 0)"
+
+
+@kernels.jit
+def _track_kernel(ref_f, sc, velocity, dh, first, lat_rows, out):  # pragma: no cover - compiled (tested against numpy)
+    """The closed loop of :func:`_track_fields`, plan by plan: the curvature fit (:func:`_fit_curvature`), the
+    window sums (:func:`_window_sums`) and the 40 steps, each operation as the numpy code writes it.
+
+    :param ref_f: (3, T, N) reference x, y, heading
+    :param sc: (T - 1, 2, N) sine and cosine of the reference headings
+    :param velocity: (M, N) fitted velocity profile (M = T - 1)
+    :param dh: (M, N) wrapped reference heading differences
+    :param first: (9, N) initial states
+    :param lat_rows: (5, H) the curvature-window weights (``_LAT_ROWS``)
+    :param out: (N, T, 9) output states
+    """
+    m, n = velocity.shape
+    t_len = m + 1
+    hor = lat_rows.shape[1]
+    k0, k1, k2, c1, c2, c3, d1, d2, d3 = _K_W
+    vdt = np.empty(m)
+    dhi = np.empty(m)
+    cp = np.empty(m)
+    dp = np.empty(m)
+    curv = np.empty(m + hor - 1)
+    for i in range(n):
+        # curvature fit (Thomas algorithm), then padded with its last value for the windows
+        for j in range(m):
+            vdt[j] = velocity[j, i] * DT
+            dhi[j] = dh[j, i]
+        diag = vdt[0] * vdt[0] + _K_MU2 + _K_FIRST
+        if m == 1:
+            diag = diag - _K_MU
+        cp[0] = -_K_MU / diag
+        dp[0] = (vdt[0] * dhi[0]) / diag
+        for j in range(1, m):
+            diag = vdt[j] * vdt[j] + _K_MU2
+            if j == m - 1:
+                diag = diag - _K_MU
+            den = diag + _K_MU * cp[j - 1]
+            cp[j] = -_K_MU / den
+            dp[j] = (vdt[j] * dhi[j] + _K_MU * dp[j - 1]) / den
+        curv[m - 1] = dp[m - 1]
+        for j in range(m - 2, -1, -1):
+            curv[j] = dp[j] - cp[j] * curv[j + 1]
+        for j in range(m, m + hor - 1):
+            curv[j] = curv[m - 1]
+        x, y, h = first[0, i], first[1, i], first[2, i]
+        v, a, yr, st = first[3, i], first[4, i], first[5, i], first[6, i]
+        o = out[i]
+        for f in range(9):
+            o[0, f] = first[f, i]
+        tan_st = np.tan(st)
+        for t in range(t_len - 1):
+            v_ref = velocity[min(t + hor, m - 1), i]
+            # the five weighted sums of the curvature window (each summed in window order, as five chains)
+            s0 = s1 = s2 = s3 = s4 = 0.0
+            for j in range(hor):
+                c = curv[t + j]
+                s0 += lat_rows[0, j] * c
+                s1 += lat_rows[1, j] * c
+                s2 += lat_rows[2, j] * c
+                s3 += lat_rows[3, j] * c
+                s4 += lat_rows[4, j] * c
+            lat = (y - ref_f[1, t, i]) * sc[t, 1, i] - (x - ref_f[0, t, i]) * sc[t, 0, i]
+            head = _k_wrap(h - ref_f[2, t, i])
+            acc_cmd = (v - v_ref) * _K_NEG_LON_GAIN
+            # the lateral one-step LQR (_lateral_step)
+            adt = acc_cmd * DT
+            va = (v * acc_cmd) * DT
+            aa = adt * adt
+            vv = v * v
+            sum_vdt = (v * k0 + adt * k1) * _K_A0
+            bh = (v * k1 + adt * k2) * _K_A1
+            sum_vk = (v * s0 + adt * s1) * _K_A2
+            sum_vw = (vv * c1 + va * c2 + aa * c3) * _K_B0
+            be = (vv * d1 + va * d2 + aa * d3) * _K_B1
+            sum_vwk = (vv * s2 + va * s3 + aa * s4) * _K_B2
+            st_l = st / EGO_WHEELBASE
+            e = head * sum_vdt + lat + st_l * sum_vw - sum_vwk
+            he = _k_wrap(st_l * sum_vdt + head - sum_vk)
+            q1bh = bh * _K_Q1
+            sr_cmd = -((be * e + q1bh * he) / (be * be + q1bh * bh + R_LATERAL))
+            if v_ref <= STOPPING_VELOCITY and v <= STOPPING_VELOCITY:
+                acc_cmd = -STOPPING_GAIN * (v - v_ref)
+                sr_cmd = 0.0
+            # kinematic bicycle with first-order command lags
+            a_new = a + (acc_cmd - a) * _K_ACC_BLEND
+            sr_upd = _K_ST_BLEND * sr_cmd
+            x_new = x + (np.cos(h) * v) * DT
+            y_new = y + (np.sin(h) * v) * DT
+            h_new = _k_wrap((v * tan_st) * _K_STEP_TURN + h)
+            v_new = v + a_new * DT
+            st_new = min(max(sr_upd * DT + st, -_K_MAX_STEER), _K_MAX_STEER)
+            tan_st = np.tan(st_new)
+            yr_new = (v_new * tan_st) / EGO_WHEELBASE
+            row = o[t + 1]
+            row[0], row[1], row[2], row[3], row[4] = x_new, y_new, h_new, v_new, a_new
+            row[5], row[6], row[7], row[8] = yr_new, st_new, sr_upd, (yr_new - yr) / DT
+            x, y, h, v, a, yr, st = x_new, y_new, h_new, v_new, a_new, yr_new, st_new
+
+
+@kernels.jit
+def _k_wrap(angle):  # pragma: no cover - compiled
+    """:func:`fast_wrap` of one angle (the identity, exactly, within [-pi, pi))."""
+    return angle - _K_TWO_PI * np.floor((angle + _K_PI) / _K_TWO_PI)

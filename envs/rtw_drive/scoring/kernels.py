@@ -1,0 +1,67 @@
+"""Compiled kernels (numba) for the scorer's sequential parts, with the numpy code as the reference.
+
+The tracker's 40 closed-loop steps cannot be vectorised over time: each step's command reads the state the
+previous step produced. Vectorised over plans with numpy, a step costs about 65 array operations whatever the
+number of plans, which makes the tracker a fixed ~4 ms per call for 8 plans or 512 (docs/scoring.md section 10).
+The kernels here run the same arithmetic plan by plan, step by step, compiled: every operation of the numpy
+version in the same order (additions and products are IEEE-exact in both, so those agree bit for bit; ``sin``,
+``cos`` and ``tan`` come from the C library here and from numpy's own loops there, which may differ in the last
+bit). Each plan is computed on its own, so a plan's result does not depend on the other plans of the call.
+
+The backend is chosen once per process: ``numba`` when it can be imported (a dependency of rtw_drive), else the
+numpy code with a warning; ``RTW_DRIVE_KERNELS=numpy`` in the environment or :func:`set_backend` picks the numpy
+code (the tests compare the two). Compiled functions are cached on disk by numba (``cache=True``), so only the
+first process on a machine pays the compilation (a few seconds).
+"""
+
+from __future__ import annotations
+
+import os
+import warnings
+
+BACKENDS = ("numba", "numpy")
+
+try:
+    import numba
+except ImportError:  # pragma: no cover - numba is a dependency; this keeps the scorer usable without it
+    numba = None
+
+
+def _default_backend() -> str:
+    choice = os.environ.get("RTW_DRIVE_KERNELS", "").strip().lower() or "numba"
+    if choice not in BACKENDS:
+        raise ValueError(f"RTW_DRIVE_KERNELS must be one of {BACKENDS}, got {choice!r}")
+    if choice == "numba" and numba is None:  # pragma: no cover
+        warnings.warn("numba is not installed: the scorer uses its numpy code (several times slower per call); "
+                      "`pip install numba` to use the compiled kernels", stacklevel=2)  # fmt: skip
+        return "numpy"
+    return choice
+
+
+_BACKEND = _default_backend()
+
+
+def backend() -> str:
+    """The kernels' backend of this process: ``"numba"`` or ``"numpy"``."""
+    return _BACKEND
+
+
+def set_backend(name: str) -> str:
+    """Choose the kernels' backend (``"numba"`` or ``"numpy"``); returns the previous one.
+
+    :param name: ``"numba"`` (compiled kernels) or ``"numpy"`` (the vectorised reference code)
+    """
+    global _BACKEND
+    if name not in BACKENDS:
+        raise ValueError(f"backend must be one of {BACKENDS}, got {name!r}")
+    if name == "numba" and numba is None:
+        raise ValueError("backend 'numba' needs numba, which is not installed (`pip install numba`)")
+    previous, _BACKEND = _BACKEND, name
+    return previous
+
+
+def jit(func):
+    """``numba.njit(cache=True)`` (no fast-math: IEEE arithmetic in the written order), or the function as is."""
+    if numba is None:  # pragma: no cover
+        return func
+    return numba.njit(cache=True, nogil=True)(func)
