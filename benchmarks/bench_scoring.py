@@ -3,8 +3,9 @@
 For each call shape "scenes x plans per scene" (default 1x8, 8x8, 64x1, 64x8, 8x64, 512x8, 64x64) it scores
 navtest scenes with the human plan plus noisy variants (as a sampling policy would produce), full PDMS + EPDMS
 with tracking, the per-scene caches already built (warm), and reports plans/s, ms per call and us per plan. Each
-call draws a new random set of scenes from a pool of 512 (a training step scores new scenes every call), so the
-per-call view of the caches is built every call, as in training.
+call draws a new random set of scenes from a set of 512 (a training step scores a new subset of its scene set every
+call); after the warm-up the scorer's scene pool holds all 512 (``rtw_drive.scoring.batch``), as it comes to hold a
+training run's scene set, so a call gathers no per-call view (before the pool, every call built one).
 
 ``--compare COMMIT`` runs the same matrix on that commit's tree (exported with ``git archive`` into a temporary
 folder) in a separate process, alternating the two trees ``--rounds`` times, and reports the medians and the ratio

@@ -107,15 +107,15 @@ def _track(batch: Batch, cidx: np.ndarray, plans: np.ndarray, navsim_compat: boo
 
 
 def _score_states_core(batch: Batch, cidx: np.ndarray, states: np.ndarray, ec: np.ndarray, ec_available: np.ndarray,
-                       navsim_compat: bool, refs: tuple[np.ndarray, np.ndarray] | None = None,
+                       navsim_compat: bool, plan_refs: tuple[np.ndarray, np.ndarray] | None = None,
                        ) -> dict[str, np.ndarray]:  # fmt: skip
     raw = score_batch(batch, cidx, states)
     hc = history_comfort_pass(batch, cidx, states)
-    if refs is None:  # the scenes' own PDM-Closed references; else given ones (cache.reference_progress)
+    if plan_refs is None:  # the scenes' own PDM-Closed references; else given ones per plan (reference_progress)
         ref_p = batch.take_variant("ref_pdms", cidx, navsim_compat)
         ref_e = batch.take_variant("ref_epdms", cidx, navsim_compat)
     else:
-        ref_p, ref_e = refs[0][cidx], refs[1][cidx]
+        ref_p, ref_e = plan_refs
     out = _finish(raw, ref_p, ref_e, hc, ec, ec_available, navsim_compat)
     out["epdms"] = aggregate.filtered_epdms(_epdms_sub(out), _human_table(batch, cidx, navsim_compat), ec_available)
     return out
@@ -127,10 +127,12 @@ def _score_core(caches: list[SceneCache], cidx: np.ndarray, plans: np.ndarray, i
     n = len(plans)
     if n == 0:
         return {k: np.zeros(0) for k in _empty_keys()}
-    batch = get_batch(caches)
+    batch, rows = get_batch(caches, navsim_compat)
+    plan_refs = None if refs is None else (refs[0][cidx], refs[1][cidx])
+    cidx = rows[cidx]  # from here on, rows of the batch
     states, poses = _track(batch, cidx, plans, navsim_compat)
     ec, ec_available = extended_comfort_pass(batch, cidx, states, previous_plans, navsim_compat)
-    out = _score_states_core(batch, cidx, states, ec, ec_available, navsim_compat, refs)
+    out = _score_states_core(batch, cidx, states, ec, ec_available, navsim_compat, plan_refs)
     open_loop_into(out, batch, caches, cidx, plans, poses)
     _apply_invalid(out, invalid)
     return out
@@ -275,8 +277,8 @@ def score_states(
     n = len(states)
     if n == 0:
         return {}
-    batch = get_batch(caches)
-    return _score_states_core(batch, cidx, states, np.ones(n), np.zeros(n), navsim_compat)
+    batch, rows = get_batch(caches, navsim_compat)
+    return _score_states_core(batch, rows[cidx], states, np.ones(n), np.zeros(n), navsim_compat)
 
 
 class Scorer:

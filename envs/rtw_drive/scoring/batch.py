@@ -9,6 +9,7 @@ This module knows a cache only by the attributes it reads (``SceneCache`` is imp
 
 from __future__ import annotations
 
+import weakref
 from collections import OrderedDict
 from typing import TYPE_CHECKING
 
@@ -293,26 +294,96 @@ class Batch:
 
 _BATCHES: OrderedDict[tuple[int, ...], Batch] = OrderedDict()
 _BATCH_LRU = 2
+#: Most scenes the pool holds (its rows are small: about 50 kB of rasters and tables per navtest scene).
+POOL_MAX_SCENES = 4096
 
 
-def get_batch(caches: list[SceneCache]) -> Batch:
-    """The gathered view of these caches; the last few are kept, since callers often score the same scenes again
-    (a group of plans per scene, replays, evaluation sweeps). The batch holds the caches, so ids stay unique."""
-    key = tuple(id(c) for c in caches)
+class _Pool:
+    """One :class:`Batch` over the scenes scored lately, reused by every call whose scenes it all holds.
+
+    Training scores a new subset of a fixed scene set at every step; gathering that subset's maps and agents into a
+    per-call view costs about 25 us per scene, the pool's row lookup about 0.1 us. Scenes seen once are remembered
+    weakly (``seen``); a call that misses the pool but finds at least half of its scenes seen before (evidence that
+    scenes come back) rebuilds the pool with them once the calls it missed since its last build held as many scenes
+    as it does. So a one-pass sweep over new scenes never builds it, and the builds cost at most as much as the
+    per-call views of the calls that missed; a fixed set of scenes is pooled after a few calls. The pool holds
+    its caches (and so keeps their ids unique) until :func:`clear_batches`, or until it outgrows
+    :data:`POOL_MAX_SCENES` and starts over from the scenes seen lately.
+    """
+
+    def __init__(self) -> None:
+        self.batch: Batch | None = None
+        self.rows: dict[int, int] = {}
+        self.seen: weakref.WeakValueDictionary[int, SceneCache] = weakref.WeakValueDictionary()
+        self.ready: set[bool] = set()  # the values of navsim_compat whose variants every pooled cache has
+        self.missed = 0  # scenes of the calls the pool missed since it was built
+
+    def lookup(self, key: tuple[int, ...], navsim_compat: bool) -> np.ndarray | None:
+        if self.batch is None:
+            return None
+        if navsim_compat not in self.ready:
+            # the pool's per-variant rows cover all its scenes: never build a variant no call asked for
+            if not all(navsim_compat in c.variants for c in self.batch.caches):
+                return None
+            self.ready.add(navsim_compat)
+        rows = self.rows
+        try:
+            return np.array([rows[k] for k in key], dtype=np.int64)
+        except KeyError:
+            return None
+
+    def note(self, caches: list[SceneCache], key: tuple[int, ...]) -> None:
+        """Remember a missed call's caches; rebuild the pool when scenes come back."""
+        known = sum(1 for k in key if k in self.rows or k in self.seen)
+        for k, c in zip(key, caches, strict=True):
+            if k not in self.rows:
+                self.seen[k] = c
+        self.missed += len(key)
+        if 2 * known < len(key) or self.missed < len(self.rows):
+            return
+        pool = list(self.batch.caches) if self.batch is not None else []
+        if len(pool) + len(self.seen) > POOL_MAX_SCENES:
+            pool = []
+        pool += [c for c in self.seen.values()][-POOL_MAX_SCENES:]
+        self.batch = Batch(pool)
+        self.rows = {id(c): i for i, c in enumerate(pool)}
+        self.seen = weakref.WeakValueDictionary()
+        self.ready = set()
+        self.missed = 0
+
+
+_POOL = _Pool()
+
+
+def get_batch(caches: list[SceneCache], navsim_compat: bool = True) -> tuple[Batch, np.ndarray]:
+    """The gathered view of these caches and each one's row in it: the pool's (:class:`_Pool`) when it holds them
+    all, else one of the last few per-call views (callers often score the same scenes again: a group of plans per
+    scene, replays, evaluation sweeps) or a new one. A batch holds its caches, so ids stay unique.
+
+    :param caches: the scenes' caches
+    :param navsim_compat: the variant the call reads (the pool serves it once every pooled scene has it built)
+    """
+    key = tuple(map(id, caches))
+    rows = _POOL.lookup(key, bool(navsim_compat))
+    if rows is not None:
+        return _POOL.batch, rows
     batch = _BATCHES.get(key)
     if batch is None:
         batch = Batch(caches)
         _BATCHES[key] = batch
         while len(_BATCHES) > _BATCH_LRU:
             _BATCHES.popitem(last=False)
+        _POOL.note(caches, key)
     else:
         _BATCHES.move_to_end(key)
-    return batch
+    return batch, np.arange(len(caches), dtype=np.int64)
 
 
 def clear_batches() -> None:
-    """Forget the kept batches (benchmarks time the per-call view fresh)."""
+    """Forget the kept batches and the pool (benchmarks time the per-call view fresh)."""
+    global _POOL
     _BATCHES.clear()
+    _POOL = _Pool()
 
 
 def to_world(pose: np.ndarray, plans: np.ndarray) -> np.ndarray:
