@@ -25,7 +25,9 @@ kinematic bicycle keeps the lateral acceleration at 0, so ``lat_accel`` may be p
 
 HC runs C2 on 55 states: 14 past states (:func:`history_signals`) followed by the 41 tracked ones.
 
-Every filter is linear, so each is one cached (T, T) matrix applied to all plans at once.
+Every filter is linear, so each is one cached (T, T) matrix applied to all plans at once (numpy), or plan by plan
+in one compiled pass over all filters and checks (:mod:`rtw_drive.scoring.kernels`; the products sum in another
+order than BLAS, which the rounding to 8 decimals absorbs but at a rounding boundary).
 """
 
 from __future__ import annotations
@@ -35,6 +37,7 @@ from functools import lru_cache
 import numpy as np
 from scipy.signal import savgol_filter
 
+from rtw_drive.scoring import kernels
 from rtw_drive.scoring.rowwise import rows_matmul
 
 DT = 0.1
@@ -133,6 +136,8 @@ def comfort_both(
     """(N,) C and C2 of tracked states (lateral acceleration 0), sharing the filters the two tests have in common;
     the same values as :func:`comfort_signals` and :func:`comfort_signals_v2` give."""
     n = lon_accel.shape[-1]
+    if kernels.backend() == "numba" and lon_accel.ndim == 2 and n >= 2:
+        return _comfort_compiled(lon_accel, heading, yaw_rate, yaw_accel, True)
     yaw_r, yaw_a = _filt_many(unwrap(heading), (YAW_WINDOW, 2, 1), (YAW_WINDOW, 3, 2))
     lon_n, lon_8 = _filt_many(lon_accel, (n, 2, 0), (ACCEL_WINDOW, 2, 0))
     (mag_8,) = _filt_many(np.abs(lon_accel), (ACCEL_WINDOW, 2, 0))
@@ -222,6 +227,9 @@ def history_comfort(
     lon_all = np.concatenate([past_lon, lon], axis=-1)
     yaw_rate_all = np.concatenate([zeros, yaw_rate], axis=-1)
     yaw_accel_all = np.concatenate([zeros, yaw_accel], axis=-1)
+    if kernels.backend() == "numba" and lon_all.ndim == 2:
+        heading_all = np.concatenate([past_heading, heading], axis=-1)
+        return _comfort_compiled(lon_all, heading_all, yaw_rate_all, yaw_accel_all, False)[1].astype(np.float64)
     # the signals of comfort_signals_v2 (no lateral acceleration), the two yaw filters in one product
     (lon_c,) = _filt_many(lon_all + CENTER_OFFSET * (yaw_rate_all**2 + yaw_accel_all), (ACCEL_WINDOW, 2, 0))
     (mag_8,) = _filt_many(np.abs(lon_all), (ACCEL_WINDOW, 2, 0))
@@ -232,3 +240,108 @@ def history_comfort(
     sig = {"lon_accel": lon_c, "lat_accel": np.zeros_like(lon_all), "jerk": jerk, "lon_jerk": lon_jerk,
            "yaw_rate": yaw_r, "yaw_accel": yaw_a}  # fmt: skip
     return is_comfortable(sig).astype(np.float64)
+
+
+@lru_cache(maxsize=8)
+def _kernel_matrices(n: int) -> np.ndarray:
+    """(6, n, n) transposed filters of the kernel: yaw rate, yaw acceleration, whole-sequence smoothing, window-8
+    smoothing, whole-sequence derivative, window-15 derivative."""
+    specs = ((YAW_WINDOW, 2, 1), (YAW_WINDOW, 3, 2), (n, 2, 0), (ACCEL_WINDOW, 2, 0), (n, 2, 1), (JERK_WINDOW, 2, 1))
+    return np.ascontiguousarray(np.stack([savgol_matrix(n, *spec).T for spec in specs]))
+
+
+def _comfort_compiled(lon, heading, yaw_rate, yaw_accel, with_c1: bool) -> tuple[np.ndarray, np.ndarray]:
+    n, t = lon.shape
+    c1, c2 = np.ones(n, dtype=bool), np.ones(n, dtype=bool)
+    args = (np.ascontiguousarray(a, dtype=np.float64) for a in (lon, heading, yaw_rate, yaw_accel))
+    _comfort_kernel(*args, _kernel_matrices(t), with_c1, c1, c2)
+    return c1, c2
+
+
+_K_SCALE = 10.0**DECIMALS
+_K_TWO_PI = 2.0 * np.pi
+_K_PI = float(np.pi)
+
+
+@kernels.jit
+def _k_filter(m, y, out):  # pragma: no cover - compiled
+    """out = round(y @ m, 8) for one (T,) signal and a (T, T) transposed filter (summed over y's steps in order)."""
+    t = y.shape[0]
+    for i in range(t):
+        out[i] = 0.0
+    for j in range(t):
+        yj = y[j]
+        for i in range(t):
+            out[i] += yj * m[j, i]
+    for i in range(t):
+        out[i] = np.rint(out[i] * _K_SCALE) / _K_SCALE
+
+
+@kernels.jit
+def _k_within(sig, bound):  # pragma: no cover - compiled
+    for i in range(sig.shape[0]):
+        if not abs(sig[i]) < bound:
+            return False
+    return True
+
+
+@kernels.jit
+def _k_lon_ok(sig):  # pragma: no cover - compiled
+    for i in range(sig.shape[0]):
+        if not (sig[i] > MIN_LON_ACCEL and sig[i] < MAX_LON_ACCEL):
+            return False
+    return True
+
+
+@kernels.jit
+def _comfort_kernel(lon, heading, yaw_rate, yaw_accel, mats, with_c1, c1, c2):  # pragma: no cover - compiled
+    """C (if ``with_c1``) and C2 of each plan, :func:`comfort_both`'s filters and checks plan by plan."""
+    n, t = lon.shape
+    h = np.empty(t)
+    x = np.empty(t)
+    yaw_r, yaw_a, f1, f2, f3 = np.empty(t), np.empty(t), np.empty(t), np.empty(t), np.empty(t)
+    for p in range(n):
+        # unwrap (as :func:`unwrap`: the first heading plus the running sum of the wrapped differences)
+        h[0] = heading[p, 0]
+        run = 0.0
+        for j in range(1, t):
+            d = heading[p, j] - heading[p, j - 1]
+            d = d - _K_TWO_PI * np.floor((d + _K_PI) / _K_TWO_PI)
+            run = d if j == 1 else run + d
+            h[j] = heading[p, 0] + run
+        _k_filter(mats[0], h, yaw_r)
+        _k_filter(mats[1], h, yaw_a)
+        shared = _k_within(yaw_r, MAX_YAW_RATE) and _k_within(yaw_a, MAX_YAW_ACCEL)
+        if not shared:
+            c1[p] = False
+            c2[p] = False
+            continue
+        lon_p = lon[p]
+        if with_c1:
+            _k_filter(mats[2], lon_p, f1)  # lon accel, whole sequence
+            ok = _k_lon_ok(f1)
+            if ok:
+                _k_filter(mats[3], lon_p, f2)  # window 8
+                _k_filter(mats[4], f2, f3)  # its derivative: longitudinal jerk
+                ok = _k_within(f3, MAX_LON_JERK)
+            if ok:
+                for j in range(t):
+                    x[j] = abs(lon_p[j])
+                _k_filter(mats[3], x, f2)
+                _k_filter(mats[4], f2, f3)  # jerk
+                ok = _k_within(f3, MAX_JERK)
+            c1[p] = ok
+        for j in range(t):
+            x[j] = lon_p[j] + CENTER_OFFSET * (yaw_rate[p, j] * yaw_rate[p, j] + yaw_accel[p, j])
+        _k_filter(mats[3], x, f1)  # C2's longitudinal acceleration at the box centre
+        ok = _k_lon_ok(f1)
+        if ok:
+            _k_filter(mats[5], f1, f3)
+            ok = _k_within(f3, MAX_LON_JERK)
+        if ok:
+            for j in range(t):
+                x[j] = abs(lon_p[j])
+            _k_filter(mats[3], x, f2)
+            _k_filter(mats[5], f2, f3)
+            ok = _k_within(f3, MAX_JERK)
+        c2[p] = ok
