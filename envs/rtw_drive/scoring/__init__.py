@@ -6,7 +6,9 @@ everything it is built from (docs/scoring.md, all sections).
 - :mod:`~rtw_drive.scoring.pdm_closed`: PDM-Closed, the reference trajectory for EP;
 - :mod:`~rtw_drive.scoring.route_lanes`: the on-route lanes DDC, TLC and PDM-Closed read (option ``route_lanes``);
 - :mod:`~rtw_drive.scoring.metrics`: one sub-score per module, pure functions of arrays;
-- :mod:`~rtw_drive.scoring.batch`: input checks and the per-call batch of scene caches;
+- :mod:`~rtw_drive.scoring.batch`: input checks, the gathered view of scene caches and the scene pool
+  (:func:`clear_batches`);
+- :mod:`~rtw_drive.scoring.kernels`: the compiled kernels (tracker, comfort) and their numpy fallback;
 - :mod:`~rtw_drive.scoring.cache`: the per-scene caches (:func:`get_cache`, :func:`clear_cache`);
 - :mod:`~rtw_drive.scoring.passes`: the sub-score passes over tracked states;
 - :mod:`~rtw_drive.scoring.aggregation`: EP, PDMS, EPDMS and the result's keys;
@@ -65,7 +67,7 @@ The rules are in docs/scoring.md and in the metric modules; the ones that live h
 
 from rtw_drive.scoring.aggregation import CONVENTIONS, EXTRA_KEYS, SCORE_KEYS
 from rtw_drive.scoring.api import Scorer, human_filter_input, score, score_flat, score_human, score_states, track_plans
-from rtw_drive.scoring.batch import DT, ON_INVALID
+from rtw_drive.scoring.batch import DT, ON_INVALID, clear_batches
 from rtw_drive.scoring.cache import SceneCache, build_cache, clear_cache, get_cache, reference_trajectory
 from rtw_drive.scoring.route_lanes import ROUTE_LANES, on_route_lane_ids
 
@@ -79,6 +81,7 @@ __all__ = [
     "SceneCache",
     "Scorer",
     "build_cache",
+    "clear_batches",
     "clear_cache",
     "get_cache",
     "human_filter_input",

@@ -243,18 +243,27 @@ def history_comfort(
 
 
 @lru_cache(maxsize=8)
-def _kernel_matrices(n: int) -> np.ndarray:
-    """(6, n, n) transposed filters of the kernel: yaw rate, yaw acceleration, whole-sequence smoothing, window-8
-    smoothing, whole-sequence derivative, window-15 derivative."""
+def _kernel_matrices(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """(6, n, n) transposed filters of the kernel (yaw rate, yaw acceleration, whole-sequence smoothing, window-8
+    smoothing, whole-sequence derivative, window-15 derivative) and (6, n, 2) the range of output steps each input
+    step reaches (a Savitzky-Golay filter's nonzeros in a column are contiguous: the window's reach, and the
+    edge rows)."""
     specs = ((YAW_WINDOW, 2, 1), (YAW_WINDOW, 3, 2), (n, 2, 0), (ACCEL_WINDOW, 2, 0), (n, 2, 1), (JERK_WINDOW, 2, 1))
-    return np.ascontiguousarray(np.stack([savgol_matrix(n, *spec).T for spec in specs]))
+    mats = np.ascontiguousarray(np.stack([savgol_matrix(n, *spec).T for spec in specs]))
+    reach = np.zeros((len(specs), n, 2), dtype=np.int64)
+    for f, m in enumerate(mats):
+        for j in range(n):
+            nz = np.flatnonzero(m[j])
+            if len(nz):  # (zeros inside the range, if any, add exact zeros)
+                reach[f, j] = nz[0], nz[-1] + 1
+    return mats, reach
 
 
 def _comfort_compiled(lon, heading, yaw_rate, yaw_accel, with_c1: bool) -> tuple[np.ndarray, np.ndarray]:
     n, t = lon.shape
     c1, c2 = np.ones(n, dtype=bool), np.ones(n, dtype=bool)
     args = (np.ascontiguousarray(a, dtype=np.float64) for a in (lon, heading, yaw_rate, yaw_accel))
-    _comfort_kernel(*args, _kernel_matrices(t), with_c1, c1, c2)
+    _comfort_kernel(*args, *_kernel_matrices(t), with_c1, c1, c2)
     return c1, c2
 
 
@@ -264,14 +273,15 @@ _K_PI = float(np.pi)
 
 
 @kernels.jit
-def _k_filter(m, y, out):  # pragma: no cover - compiled
-    """out = round(y @ m, 8) for one (T,) signal and a (T, T) transposed filter (summed over y's steps in order)."""
+def _k_filter(m, reach, y, out):  # pragma: no cover - compiled
+    """out = round(y @ m, 8) for one (T,) signal and a (T, T) transposed filter, each output summed over y's steps
+    in order (the products with the filter's zeros, outside ``reach``, skipped: they add exact zeros)."""
     t = y.shape[0]
     for i in range(t):
         out[i] = 0.0
     for j in range(t):
         yj = y[j]
-        for i in range(t):
+        for i in range(reach[j, 0], reach[j, 1]):
             out[i] += yj * m[j, i]
     for i in range(t):
         out[i] = np.rint(out[i] * _K_SCALE) / _K_SCALE
@@ -294,7 +304,7 @@ def _k_lon_ok(sig):  # pragma: no cover - compiled
 
 
 @kernels.jit
-def _comfort_kernel(lon, heading, yaw_rate, yaw_accel, mats, with_c1, c1, c2):  # pragma: no cover - compiled
+def _comfort_kernel(lon, heading, yaw_rate, yaw_accel, mats, reach, with_c1, c1, c2):  # pragma: no cover - compiled
     """C (if ``with_c1``) and C2 of each plan, :func:`comfort_both`'s filters and checks plan by plan."""
     n, t = lon.shape
     h = np.empty(t)
@@ -309,8 +319,8 @@ def _comfort_kernel(lon, heading, yaw_rate, yaw_accel, mats, with_c1, c1, c2):  
             d = d - _K_TWO_PI * np.floor((d + _K_PI) / _K_TWO_PI)
             run = d if j == 1 else run + d
             h[j] = heading[p, 0] + run
-        _k_filter(mats[0], h, yaw_r)
-        _k_filter(mats[1], h, yaw_a)
+        _k_filter(mats[0], reach[0], h, yaw_r)
+        _k_filter(mats[1], reach[1], h, yaw_a)
         shared = _k_within(yaw_r, MAX_YAW_RATE) and _k_within(yaw_a, MAX_YAW_ACCEL)
         if not shared:
             c1[p] = False
@@ -318,30 +328,30 @@ def _comfort_kernel(lon, heading, yaw_rate, yaw_accel, mats, with_c1, c1, c2):  
             continue
         lon_p = lon[p]
         if with_c1:
-            _k_filter(mats[2], lon_p, f1)  # lon accel, whole sequence
+            _k_filter(mats[2], reach[2], lon_p, f1)  # lon accel, whole sequence
             ok = _k_lon_ok(f1)
             if ok:
-                _k_filter(mats[3], lon_p, f2)  # window 8
-                _k_filter(mats[4], f2, f3)  # its derivative: longitudinal jerk
+                _k_filter(mats[3], reach[3], lon_p, f2)  # window 8
+                _k_filter(mats[4], reach[4], f2, f3)  # its derivative: longitudinal jerk
                 ok = _k_within(f3, MAX_LON_JERK)
             if ok:
                 for j in range(t):
                     x[j] = abs(lon_p[j])
-                _k_filter(mats[3], x, f2)
-                _k_filter(mats[4], f2, f3)  # jerk
+                _k_filter(mats[3], reach[3], x, f2)
+                _k_filter(mats[4], reach[4], f2, f3)  # jerk
                 ok = _k_within(f3, MAX_JERK)
             c1[p] = ok
         for j in range(t):
             x[j] = lon_p[j] + CENTER_OFFSET * (yaw_rate[p, j] * yaw_rate[p, j] + yaw_accel[p, j])
-        _k_filter(mats[3], x, f1)  # C2's longitudinal acceleration at the box centre
+        _k_filter(mats[3], reach[3], x, f1)  # C2's longitudinal acceleration at the box centre
         ok = _k_lon_ok(f1)
         if ok:
-            _k_filter(mats[5], f1, f3)
+            _k_filter(mats[5], reach[5], f1, f3)
             ok = _k_within(f3, MAX_LON_JERK)
         if ok:
             for j in range(t):
                 x[j] = abs(lon_p[j])
-            _k_filter(mats[3], x, f2)
-            _k_filter(mats[5], f2, f3)
+            _k_filter(mats[3], reach[3], x, f2)
+            _k_filter(mats[5], reach[5], f2, f3)
             ok = _k_within(f3, MAX_JERK)
         c2[p] = ok
