@@ -20,6 +20,7 @@ import contextlib
 import copy
 import hashlib
 import math
+import operator
 import os
 import pathlib
 import sys
@@ -595,8 +596,11 @@ class GRPO(BaseAlgorithm):
 
                 slots = np.flatnonzero(active)
                 episodes = first_episode + slot_episode[slots]
-                slot_index = th.as_tensor(slots, device=raw.device)
-                buffer.add(take_row(obs, slots), raw[slot_index], log_prob[slot_index], episodes)
+                if len(slots) == n_slots:  # every slot: the buffer copies the whole batch
+                    buffer.add(obs, raw, log_prob, episodes)
+                else:
+                    slot_index = th.as_tensor(slots, device=raw.device)
+                    buffer.add(take_row(obs, slots), raw[slot_index], log_prob[slot_index], episodes)
                 groups.add_steps(episodes, rewards[slots], [infos[slot] for slot in slots])
                 self.num_timesteps += len(slots)
                 groups.n_discarded += n_slots - len(slots)
@@ -967,6 +971,8 @@ class _RolloutGroups:
         if not rows:
             return
         index = np.fromiter((episode for episode, _ in rows), dtype=np.int64, count=len(rows))
+        if self._store_table(index, [row for _, row in rows]):
+            return
         for key in dict.fromkeys(key for _, row in rows for key in row):
             values = [row.get(key) for _, row in rows]
             try:  # (numpy reads None as NaN: those episodes lack the key, as a missing key does)
@@ -984,6 +990,27 @@ class _RolloutGroups:
             if key not in self._metrics:
                 self._metrics[key] = np.full(self.n_episodes, np.nan)
             self._metrics[key][index[keep]] = numbers[keep]
+
+    def _store_table(self, index: np.ndarray, rows: list[Any]) -> bool:
+        """:meth:`end_episodes`'s common case at the cost of one array conversion: every row is a mapping with the
+        keys of the first, in any order, and every value a real number (no None). Returns False (nothing stored)
+        otherwise, and the general path stores the rows."""
+        keys = list(rows[0])
+        if not all(isinstance(row, dict) and len(row) == len(keys) for row in rows):
+            return False
+        get = operator.itemgetter(*keys)  # (one key: the value itself, not a tuple)
+        try:
+            table = np.array([get(row) for row in rows])
+        except (KeyError, TypeError, ValueError):  # a row lacks a key of the first, or ragged / odd values
+            return False
+        if table.dtype.kind not in "biuf" or table.size != len(rows) * len(keys) or table.ndim != min(len(keys), 2):
+            return False
+        table = table.astype(np.float64, copy=False).reshape(len(rows), len(keys))
+        for column, key in enumerate(keys):
+            if key not in self._metrics:
+                self._metrics[key] = np.full(self.n_episodes, np.nan)
+            self._metrics[key][index] = table[:, column]
+        return True
 
     def returns(self) -> np.ndarray:
         return self._returns.reshape(-1, self.group_size)

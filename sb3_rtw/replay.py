@@ -228,17 +228,18 @@ class GroupReplay:
         put_row(obs, slot, row)
 
     def _check_identical_starts(self, obs: np.ndarray | dict[str, np.ndarray], slot_queries: Sequence[int | None]) -> None:
-        groups: dict[int, list[int]] = {}
-        for slot, query in enumerate(slot_queries):
-            if query is not None:
-                groups.setdefault(query, []).append(slot)
-        for slots in groups.values():
-            if len(slots) > 1 and not _rows_identical(obs, slots):
-                self._warned_mismatch = True
-                warnings.warn(
-                    "GRPO seed replay: slots reset with the same seed started from different observations, so group "
-                    "advantages compare different start states. The env's reset(seed) is not deterministic; "
-                    "use replay='clone' (DummyVecEnv) or make reset(seed) seed every generator.",
-                    stacklevel=3,
-                )
-                return
+        # every used slot's row against the row of its query's first slot, in one comparison per observation key
+        leader: dict[int, int] = {}
+        slots = [slot for slot, query in enumerate(slot_queries) if query is not None]
+        first = [leader.setdefault(query, slot) for slot, query in enumerate(slot_queries) if query is not None]
+        if len(leader) == len(slots):  # no query has two slots in this wave
+            return
+        arrays = obs.values() if isinstance(obs, dict) else [obs]
+        if not all(np.array_equal(np.asarray(a)[slots], np.asarray(a)[first]) for a in arrays):
+            self._warned_mismatch = True
+            warnings.warn(
+                "GRPO seed replay: slots reset with the same seed started from different observations, so group "
+                "advantages compare different start states. The env's reset(seed) is not deterministic; "
+                "use replay='clone' (DummyVecEnv) or make reset(seed) seed every generator.",
+                stacklevel=3,
+            )

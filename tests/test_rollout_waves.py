@@ -88,3 +88,32 @@ def test_end_episodes_stores_the_numeric_metrics_of_a_wave_at_once():
     np.testing.assert_array_equal(metrics["nc"], [[1.0, np.nan], [np.nan, np.nan]])
     np.testing.assert_array_equal(metrics["safe"], [[1.0, 0.0], [np.nan, 1.0]])
     np.testing.assert_array_equal(metrics["extra"], [[np.nan, np.nan], [np.nan, 2.0]])
+
+
+@pytest.mark.parametrize(
+    "rows",
+    [
+        [{"pdms": 0.5, "nc": 1.0}, {"nc": 0.0, "pdms": np.float32(0.25)}, {"pdms": 1.0, "nc": 1.0}],  # keys in any order
+        [{"pdms": 0.5}, {"pdms": 1}, {"pdms": True}],  # one key, ints and bools
+        [{"pdms": 0.5, "nc": 1.0}, {"pdms": 0.25}, {"pdms": 1.0, "nc": 0.0}],  # a row lacks a key
+        [{"pdms": 0.5, "nc": 1.0}, {"pdms": 0.25, "ec": 1.0}, {"pdms": 1.0, "nc": 0.0}],  # the same number of other keys
+        [{"pdms": 0.5, "v": np.zeros(2)}, {"pdms": 0.25, "v": np.ones(2)}, {"pdms": 1.0, "v": np.ones(2)}],  # an array entry
+        [{"pdms": 0.5, "id": "a"}, {"pdms": 0.25, "id": "b"}, {"pdms": np.nan, "id": "c"}],  # a string entry, a NaN
+    ],
+)
+def test_end_episodes_stores_what_one_row_at_a_time_would(rows):
+    """end_episodes converts a wave's rows in one table where they share their keys and hold numbers; the metrics
+    are those of the general path (key by key), here one episode at a time."""
+    from sb3_rtw.grpo import _RolloutGroups
+
+    together, one_by_one = _RolloutGroups(group_size=2), _RolloutGroups(group_size=2)
+    one_by_one._store_table = lambda index, rows: False  # the general path only
+    together.add_queries(2)
+    one_by_one.add_queries(2)
+    together.end_episodes(np.array([3, 0, 1]), rows)
+    for episode, row in zip([3, 0, 1], rows, strict=True):
+        one_by_one.end_episodes(np.array([episode]), [row])
+    expected = one_by_one.metrics()
+    assert list(together.metrics()) == list(dict.fromkeys(k for row in rows for k in row if k in expected))
+    for key, value in together.metrics().items():
+        np.testing.assert_array_equal(value, expected[key])

@@ -279,3 +279,60 @@ def test_prefetch_rejects_unknown_seeds(scenes):
     assert len(venv.store._obs["vector"]._cache) == len(scenes)
     with pytest.raises(ValueError, match="not query seeds"):
         venv.prefetch([0, 1000])
+
+
+@pytest.mark.parametrize("obs", ["vector", "dict"])
+def test_batched_resets_match_dummy_vec_env_and_hand_out_independent_arrays(scenes, obs):
+    """The sub-envs are reset together (observations and infos built once per reset): every observation, info,
+    reset info and sub-env generator state is DummyVecEnv's, and the arrays handed out are the caller's own."""
+    n = 5
+    venv = DrivingVecEnv(n, scenes=scenes, obs=obs)
+    dummy = DummyVecEnv([lambda: DrivingEnv(scenes=scenes, obs=obs) for _ in range(n)])
+    rng = np.random.default_rng(4)
+
+    def rows(batch):
+        return {k: v.copy() for k, v in batch.items()} if isinstance(batch, dict) else batch.copy()
+
+    def assert_obs_equal(a, b):
+        for key in a if isinstance(a, dict) else [None]:
+            np.testing.assert_array_equal(a if key is None else a[key], b if key is None else b[key])
+
+    venv._seeds, dummy._seeds = [1, 1, 3, 1000, 0], [1, 1, 3, 1000, 0]  # 1000: not a query seed, a drawn scene
+    venv.set_options({"scene_seed": 2}), dummy.set_options({"scene_seed": 2})
+    venv._options[1] = dummy._options[1] = {}
+    venv._options[4] = dummy._options[4] = {}
+    ov, od = venv.reset(), dummy.reset()
+    assert_obs_equal(ov, od)
+    for step in range(3):
+        for a, b in zip(venv.reset_infos, dummy.reset_infos, strict=True):
+            assert a.keys() == b.keys() and a["scene_id"] == b["scene_id"] and a["seed"] == b["seed"]
+            np.testing.assert_array_equal(a["human_plan"], b["human_plan"])
+        before = rows(ov)
+        plans = random_plans(rng, n)
+        new_v, rv, _, iv = venv.step(plans)
+        new_d, rd, _, id_ = dummy.step(plans)
+        assert_obs_equal(new_v, new_d)
+        np.testing.assert_allclose(rv, rd, atol=1e-6)
+        for a, b in zip(iv, id_, strict=True):
+            assert list(a) == list(b)  # the same keys in the same order
+            assert a["scene_id"] == b["scene_id"] and a["seed"] == b["seed"] and a["metrics"].keys() == b["metrics"].keys()
+            np.testing.assert_array_equal(a["human_plan"], b["human_plan"])
+            assert_obs_equal(a["terminal_observation"], b["terminal_observation"])
+        for i in range(n):
+            assert_obs_equal(
+                iv[i]["terminal_observation"], {k: v[i] for k, v in before.items()} if obs == "dict" else before[i]
+            )
+        # the returned batch, the terminal observations and the human plans are independent of each other
+        for batch in (new_v, *(i["terminal_observation"] for i in iv)):
+            for value in batch.values() if isinstance(batch, dict) else [batch]:
+                value[...] = 77
+        iv[0]["human_plan"][...] = -7
+        assert not np.all(iv[1]["human_plan"] == -7) and not np.all(venv.reset_infos[0]["human_plan"] == -7)
+        assert [e.np_random.bit_generator.state for e in venv.envs] == [e.np_random.bit_generator.state for e in dummy.envs]
+        assert [e.scene_seed for e in venv.envs] == [e.scene_seed for e in dummy.envs]
+        assert all(e.last_plan is None and e.last_metrics is None for e in venv.envs)  # cleared by the auto-reset
+        ov = venv.reset() if step == 1 else rows(new_d)  # the private batch was not touched by the writes above
+        if step == 1:
+            assert_obs_equal(ov, dummy.reset())
+        else:
+            assert_obs_equal(venv._returned(), new_d)

@@ -148,6 +148,23 @@ class SceneStore:
             cache = self._obs[obs] = ObservationCache(obs, max_size=None if obs == "vector" else 2048)
         return cache(self.scene(seed))
 
+    def rows(self, seeds: Sequence[int], obs: str | None) -> tuple[Any, np.ndarray]:
+        """The observations of kind ``obs`` (None: none) and the float32 human plans of the scenes of ``seeds``, stacked.
+
+        Each entry of ``seeds`` gets its own row of fresh arrays (``(len(seeds), ...)``; a dict of such arrays for
+        ``obs="dict"``): the rows hold what :meth:`observation` and :meth:`human_plan` return, looked up once per
+        distinct seed.
+        """
+        distinct: dict[int, int] = {}
+        where = np.fromiter((distinct.setdefault(int(s), len(distinct)) for s in seeds), dtype=np.intp, count=len(seeds))
+        human = np.stack([self.human_plan(s) for s in distinct])[where]
+        if obs is None:
+            return None, human
+        observations = [self.observation(s, obs) for s in distinct]
+        if isinstance(observations[0], dict):
+            return {k: np.stack([o[k] for o in observations])[where] for k in observations[0]}, human
+        return np.stack(observations)[where], human
+
     def human_plan(self, seed: int) -> np.ndarray:
         seed = int(seed)
         plan = self._human.get(seed)
@@ -288,9 +305,8 @@ def check_reward(reward: Any) -> RewardSpec:
 
 def metrics_rows(metrics: dict[str, np.ndarray]) -> list[dict[str, float]]:
     """Split batched metrics into one flat dict of Python floats per plan."""
-    cols = {k: v.tolist() for k, v in metrics.items()}
-    n = len(next(iter(cols.values()))) if cols else 0
-    return [{k: col[i] for k, col in cols.items()} for i in range(n)]
+    keys = list(metrics)
+    return [dict(zip(keys, row, strict=True)) for row in zip(*(v.tolist() for v in metrics.values()), strict=True)]
 
 
 # ----------------------------------------------------------------------------------------- the env
@@ -427,6 +443,15 @@ class DrivingEnv(gym.Env):
 
         ``options={"scene_seed": s}`` selects query seed ``s`` directly (``np_random`` is still seeded by ``seed``).
         """
+        self._start_episode(seed, options)
+        return self._observation(), self._info()
+
+    def _start_episode(self, seed: int | None, options: dict[str, Any] | None) -> None:
+        """:meth:`reset` without building its observation and info: seed ``np_random``, pick the scene.
+
+        ``DrivingVecEnv`` calls it for every sub-env of a reset, then builds the observations and infos of all
+        sub-envs at once (one row per sub-env of the same arrays :meth:`reset` would copy).
+        """
         self._seed_np_random(seed)
         scene_seed = None if options is None else options.get("scene_seed")
         if scene_seed is not None:
@@ -437,7 +462,6 @@ class DrivingEnv(gym.Env):
             self.scene_seed = self.pick_seed(seed)
         self.scene = self.store.scene(self.scene_seed)
         self.last_plan, self.last_metrics = None, None
-        return self._observation(), self._info()
 
     def _observation(self) -> Any:
         obs = self.store.observation(self.scene_seed, self.obs_kind)  # type: ignore[arg-type]

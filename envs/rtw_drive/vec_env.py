@@ -100,7 +100,9 @@ class DrivingVecEnv(VecEnv):
         self.metadata = env.metadata
         self.obs_kind = obs
         self.on_invalid = on_invalid
-        self._obs: list[Any] = [None] * self.num_envs
+        #: the sub-envs' current observations, one row each; private (reset / step return copies), so that the rows
+        #: of an old batch can be handed out as the terminal observations of the episodes that started from them
+        self._obs_batch: Any = None
         self._actions: np.ndarray | None = None
 
     @property
@@ -122,20 +124,45 @@ class DrivingVecEnv(VecEnv):
             return {k: np.stack([it[k] for it in items]) for k in ("vector", "bev")}
         return np.stack(items)
 
-    def _reset_env(self, i: int, seed: int | None, options: dict[str, Any] | None) -> None:
+    def _returned(self) -> VecEnvObs:
+        """A copy of the current observations (what reset / step return: the caller may write into it)."""
+        obs = self._obs_batch
+        if isinstance(obs, dict):
+            return {k: v.copy() for k, v in obs.items()}
+        return obs.copy()
+
+    def _obs_rows(self, obs: VecEnvObs) -> list[Any]:
+        """The rows of a batch of observations (views; a dict per row for dict observations)."""
+        if isinstance(obs, dict):
+            return [dict(zip(obs, row, strict=True)) for row in zip(*obs.values(), strict=True)]
+        return list(obs)
+
+    def _start_episodes(self, seeds: Sequence[int | None], options: Sequence[dict[str, Any] | None]) -> None:
+        """Reset every (unwrapped) sub-env, as ``DrivingEnv.reset`` does, with the observations and infos of all of
+        them built at once: the same values, from one lookup per distinct scene."""
+        base = self._base
+        for env, seed, option in zip(base, seeds, options, strict=True):
+            env._start_episode(seed, option or None)
+        self._obs_batch, human = self.store.rows([env.scene_seed for env in base], self.obs_kind)  # type: ignore[misc]
+        for i, env in enumerate(base):
+            self.reset_infos[i] = {"scene_id": env.scene.scene_id, "seed": env.scene_seed, "human_plan": human[i]}  # type: ignore[union-attr]
+
+    def _reset_env(self, i: int, seed: int | None, options: dict[str, Any] | None) -> Any:
         obs, self.reset_infos[i] = self.envs[i].reset(seed=seed, options=options or None)
-        self._obs[i] = obs
+        return obs
 
     # ------------------------------------------------------------------ VecEnv API
     def reset(self) -> VecEnvObs:
         seeds = [s for s in self._seeds if s is not None and s in self.store]
         if seeds:
             self.store.prefetch(seeds)  # one make_scenes call for all new scenes
-        for i in range(self.num_envs):
-            self._reset_env(i, self._seeds[i], self._options[i])
+        if self.wrapped:
+            self._obs_batch = self._stack([self._reset_env(i, self._seeds[i], self._options[i]) for i in range(self.num_envs)])
+        else:
+            self._start_episodes(self._seeds, self._options)
         self._reset_seeds()
         self._reset_options()
-        return self._stack(self._obs)
+        return self._returned()
 
     def step_async(self, actions: np.ndarray) -> None:
         self._actions = actions
@@ -174,10 +201,11 @@ class DrivingVecEnv(VecEnv):
                 rewards[members] = compute_reward(spec, sub)
 
         rows = metrics_rows(metrics)
-        plans32 = plans.astype(np.float32)
-        infos: list[dict[str, Any]] = []
         dones = np.ones(self.num_envs, dtype=bool)
         if self.wrapped:
+            plans32 = plans.astype(np.float32)
+            infos: list[dict[str, Any]] = []
+            observations = self._obs_rows(self._obs_batch)
             for i, env in enumerate(self.envs):
                 base[i]._pending = (plans32[i], rows[i], float(rewards[i]))
                 obs, reward, terminated, truncated, info = env.step(plans32[i])
@@ -185,21 +213,30 @@ class DrivingVecEnv(VecEnv):
                 info["TimeLimit.truncated"] = truncated and not terminated
                 if dones[i]:
                     info["terminal_observation"] = obs
-                    self._reset_env(i, None, None)
+                    observations[i] = self._reset_env(i, None, None)
                 else:
-                    self._obs[i] = obs
+                    observations[i] = obs
                 infos.append(info)
-            return self._stack(self._obs), rewards, dones, infos
-        for i, env in enumerate(base):
-            info = env._info()
-            info["metrics"] = rows[i]
-            info["TimeLimit.truncated"] = False
-            info["terminal_observation"] = self._obs[i]
-            env.last_plan, env.last_metrics = plans32[i], rows[i]
-            infos.append(info)
-            # auto-reset: the next scene comes from this sub-env's np_random
-            self._reset_env(i, None, None)
-        return self._stack(self._obs), rewards, dones, infos
+            self._obs_batch = self._stack(observations)
+            return self._returned(), rewards, dones, infos
+        # each episode ends: its info is DrivingEnv.step's (the sub-env's last plan and metrics are then cleared by the
+        # auto-reset, so they are not set); the terminal observations are the rows of the batch the episodes started from
+        terminal = self._obs_rows(self._obs_batch)
+        _, human = self.store.rows([env.scene_seed for env in base], None)  # type: ignore[misc]
+        infos = [
+            {
+                "scene_id": env.scene.scene_id,  # type: ignore[union-attr]
+                "seed": env.scene_seed,
+                "human_plan": human[i],
+                "metrics": rows[i],
+                "TimeLimit.truncated": False,
+                "terminal_observation": terminal[i],
+            }
+            for i, env in enumerate(base)
+        ]
+        # auto-reset: the next scene comes from each sub-env's np_random
+        self._start_episodes([None] * self.num_envs, [None] * self.num_envs)
+        return self._returned(), rewards, dones, infos
 
     def close(self) -> None:
         for env in self.envs:
