@@ -680,22 +680,26 @@ class GRPO(BaseAlgorithm):
             return
         for _ in range(self.n_epochs):
             for batch in buffer.get(self.minibatch_size, self._rng):
-                log_prob, entropy = self.policy.log_prob_and_entropy(batch.observations, batch.raw)
+                kl_exact = None
+                if ref_policy is not None and not (self.kl_estimator == "exact" and beta > 0):
+                    # the exact KL is only logged: computed without gradient from the policy's forward pass of the loss
+                    log_prob, entropy, kl_exact = self.policy.log_prob_entropy_and_kl(
+                        batch.observations, batch.raw, ref_policy
+                    )
+                else:
+                    log_prob, entropy = self.policy.log_prob_and_entropy(batch.observations, batch.raw)
                 advantages = batch.advantages.unsqueeze(1)  # (samples, 1)
                 log_ratio = importance_log_ratio(log_prob, batch.old_log_prob, self.importance_sampling_level)
                 ratio = th.exp(log_ratio)
                 clipped_ratio = th.clamp(ratio, 1.0 - clip_low, 1.0 + clip_high)
                 surrogate = th.min(ratio * advantages, clipped_ratio * advantages).expand(-1, n_tokens)
 
-                kl_k3 = kl_exact = None
+                kl_k3 = None
                 if ref_policy is not None:
                     ref_log_ratio = th.clamp(batch.ref_log_prob - log_prob, -MAX_LOG_RATIO, MAX_LOG_RATIO)  # type: ignore[operator]
                     kl_k3 = th.exp(ref_log_ratio) - ref_log_ratio - 1.0
-                    if self.kl_estimator == "exact" and beta > 0:
+                    if kl_exact is None:  # in the loss: with its own forward pass, as the gradient needs
                         kl_exact = self.policy.kl(batch.observations, batch.raw, ref_policy)
-                    else:
-                        with th.no_grad():
-                            kl_exact = self.policy.kl(batch.observations, batch.raw, ref_policy)
                     kl = kl_exact if self.kl_estimator == "exact" else kl_k3
                     per_token_loss = -(surrogate - beta * kl)
                 else:

@@ -471,3 +471,34 @@ def test_clone_mode_trains_on_identity_env() -> None:
     model = GRPO("MlpPolicy", env, group_size=4, batch_size=2, seed=0)
     model.learn(8)
     assert model._replay.mode == "clone"
+
+
+def _heads() -> list:
+    from sb3_rtw.policies import DiffusionTrajectoryPolicy, RunWalkPolicy, TokenTrajectoryPolicy
+
+    obs_space, plan = spaces.Box(-1.0, 1.0, (6,), np.float32), spaces.Box(-1.0, 1.0, (8, 3), np.float32)
+    return [
+        lambda: RunWalkPolicy(obs_space, plan, lambda _: 1e-3, net_arch=[16]),  # smooth noise
+        lambda: RunWalkPolicy(obs_space, plan, lambda _: 1e-3, net_arch=[16], noise="independent"),
+        lambda: RunWalkPolicy(obs_space, spaces.MultiDiscrete([3, 4]), lambda _: 1e-3, net_arch=[16]),
+        lambda: TokenTrajectoryPolicy(obs_space, plan, lambda _: 1e-3, net_arch=[16], n_bins=8),
+        lambda: DiffusionTrajectoryPolicy(obs_space, plan, lambda _: 1e-3, net_arch=[16]),
+    ]
+
+
+@pytest.mark.parametrize("head", range(5), ids=["smooth", "independent", "categorical", "token", "diffusion"])
+def test_log_prob_entropy_and_kl_equal_the_separate_calls(head: int) -> None:
+    """GRPO's update takes the logged exact KL from the loss's forward pass (log_prob_entropy_and_kl): the same values
+    as log_prob_and_entropy and kl called apart, the log-probabilities with their gradient, the KL without."""
+    th.manual_seed(0)
+    policy, other = _heads()[head](), _heads()[head]()
+    obs = th.rand(12, 6) * 2 - 1
+    with th.no_grad():
+        raw, _, _ = policy.sample(obs)
+    log_prob, entropy, kl = policy.log_prob_entropy_and_kl(obs, raw, other)
+    apart_log_prob, apart_entropy = policy.log_prob_and_entropy(obs, raw)
+    assert th.equal(log_prob, apart_log_prob) and th.equal(entropy, apart_entropy)
+    assert th.equal(kl, policy.kl(obs, raw, other)) and not kl.requires_grad and (kl > 0).all()
+    assert log_prob.requires_grad
+    with pytest.raises(TypeError, match="kl needs"):
+        policy.log_prob_entropy_and_kl(obs, raw, _heads()[(head + 3) % 5]())

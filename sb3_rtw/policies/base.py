@@ -202,6 +202,20 @@ class PlannerPolicy(BasePolicy):
         """:meth:`log_prob` and :meth:`entropy` together; planners override it to share one forward pass."""
         return self.log_prob(obs, raw), self.entropy(obs)
 
+    def log_prob_entropy_and_kl(
+        self, obs: PyTorchObs, raw: th.Tensor, other: PlannerPolicy
+    ) -> tuple[th.Tensor, th.Tensor | None, th.Tensor]:
+        """:meth:`log_prob_and_entropy`, and :meth:`kl` to ``other`` computed without gradient (GRPO's update when the
+        exact KL is only logged); planners override it to share their forward pass between the two.
+
+        :return: ``(log_prob (batch, n_tokens), entropy (batch,) or None, kl (batch, n_tokens))``, the same values as the
+            separate calls
+        """
+        log_prob, entropy = self.log_prob_and_entropy(obs, raw)
+        with th.no_grad():
+            kl = self.kl(obs, raw, other)
+        return log_prob, entropy, kl
+
     @abstractmethod
     def sft_loss(self, obs: PyTorchObs, actions: th.Tensor) -> th.Tensor:
         """Scalar imitation loss of target (decoded) actions, e.g. the human plans (used by SFT)."""

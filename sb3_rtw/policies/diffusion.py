@@ -281,13 +281,29 @@ class DiffusionTrajectoryPolicy(PlannerPolicy):
         return self.log_prob(obs, raw), self.entropy(obs)
 
     def kl(self, obs: PyTorchObs, raw: th.Tensor, other: PlannerPolicy) -> th.Tensor:
+        self._check_kl_other(other)
+        diff = self._chain_means(obs, raw) - other._chain_means(obs, raw)  # type: ignore[attr-defined]
+        return (diff**2).sum(dim=-1) / (2 * self.step_std**2)
+
+    def log_prob_entropy_and_kl(
+        self, obs: PyTorchObs, raw: th.Tensor, other: PlannerPolicy
+    ) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+        """:meth:`log_prob_and_entropy` and, without gradient, :meth:`kl` from the same chain means of the policy."""
+        self._check_kl_other(other)
+        means = self._chain_means(obs, raw)
+        chain = raw.reshape(raw.shape[0], self.n_steps + 1, self.action_dim).float()
+        log_prob = _gaussian_log_prob(chain[:, 1:], means, self.step_std.unsqueeze(-1))
+        with th.no_grad():
+            diff = means - other._chain_means(obs, raw)  # type: ignore[attr-defined]
+            kl = (diff**2).sum(dim=-1) / (2 * self.step_std**2)
+        return log_prob, self.entropy(obs), kl
+
+    def _check_kl_other(self, other: PlannerPolicy) -> None:
         if not isinstance(other, DiffusionTrajectoryPolicy) or not th.equal(other.step_std, self.step_std):
             raise TypeError(
                 "DiffusionTrajectoryPolicy.kl needs another DiffusionTrajectoryPolicy with the same noise schedule, "
                 f"got {type(other).__name__}"
             )
-        diff = self._chain_means(obs, raw) - other._chain_means(obs, raw)
-        return (diff**2).sum(dim=-1) / (2 * self.step_std**2)
 
     def entropy(self, obs: PyTorchObs) -> th.Tensor:
         """Sum over the K steps of the transition entropies (fixed variances: a constant ``(batch,)``)."""

@@ -352,12 +352,28 @@ class RunWalkPolicy(PlannerPolicy):
         return th.stack([d.entropy() for d in dist], dim=1).sum(dim=1)
 
     def kl(self, obs: PyTorchObs, raw: th.Tensor, other: PlannerPolicy) -> th.Tensor:
+        self._check_kl_other(other)
+        return self._kl_of(self.distribution(obs), other.distribution(obs))  # type: ignore[attr-defined]
+
+    def log_prob_entropy_and_kl(
+        self, obs: PyTorchObs, raw: th.Tensor, other: PlannerPolicy
+    ) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+        """:meth:`log_prob_and_entropy` and, without gradient, :meth:`kl` from the same forward pass of the policy."""
+        self._check_kl_other(other)
+        dist = self.distribution(obs)
+        log_prob, entropy = self._log_prob_of(dist, raw), self._entropy_of(dist)
+        with th.no_grad():
+            kl = self._kl_of(dist, other.distribution(obs))  # type: ignore[attr-defined]
+        return log_prob, entropy, kl
+
+    def _check_kl_other(self, other: PlannerPolicy) -> None:
         same_head = isinstance(other, RunWalkPolicy) and other.is_continuous == self.is_continuous
         if same_head and self.is_continuous:
-            same_head = other.noise_kind == self.noise_kind
+            same_head = other.noise_kind == self.noise_kind  # type: ignore[attr-defined]
         if not same_head:
             raise TypeError(f"RunWalkPolicy.kl needs another RunWalkPolicy with the same head, got {type(other).__name__}")
-        p, q = self.distribution(obs), other.distribution(obs)
+
+    def _kl_of(self, p: Any, q: Any) -> th.Tensor:
         if self.is_continuous:
             return th.distributions.kl_divergence(p, q).reshape(p.batch_shape[0], -1).sum(dim=1, keepdim=True)
         per_dim = [th.distributions.kl_divergence(a, b) for a, b in zip(p, q, strict=True)]

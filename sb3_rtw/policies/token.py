@@ -499,6 +499,24 @@ class TokenTrajectoryPolicy(PlannerPolicy):
         return logp.gather(2, raw.long().unsqueeze(-1)).squeeze(-1), entropy
 
     def kl(self, obs: PyTorchObs, raw: th.Tensor, other: PlannerPolicy) -> th.Tensor:
+        self._check_kl_other(other)
+        logp = F.log_softmax(self.logits(obs, raw), dim=-1)
+        logq = F.log_softmax(other.logits(obs, raw), dim=-1)  # type: ignore[attr-defined]
+        return (logp.exp() * (logp - logq)).sum(dim=-1)
+
+    def log_prob_entropy_and_kl(
+        self, obs: PyTorchObs, raw: th.Tensor, other: PlannerPolicy
+    ) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+        """:meth:`log_prob_and_entropy` and, without gradient, :meth:`kl` from the same forward pass of the policy."""
+        self._check_kl_other(other)
+        logp = F.log_softmax(self.logits(obs, raw), dim=-1)
+        entropy = -(logp.exp() * logp).sum(dim=-1).sum(dim=1)
+        with th.no_grad():
+            logq = F.log_softmax(other.logits(obs, raw), dim=-1)  # type: ignore[attr-defined]
+            kl = (logp.exp() * (logp - logq)).sum(dim=-1)
+        return logp.gather(2, raw.long().unsqueeze(-1)).squeeze(-1), entropy, kl
+
+    def _check_kl_other(self, other: PlannerPolicy) -> None:
         same = isinstance(other, TokenTrajectoryPolicy) and (other.n_tokens, other.n_bins, other.delta_order) == (
             self.n_tokens,
             self.n_bins,
@@ -509,9 +527,6 @@ class TokenTrajectoryPolicy(PlannerPolicy):
             raise TypeError(
                 f"TokenTrajectoryPolicy.kl needs another TokenTrajectoryPolicy with the same tokens and bins, got {name}"
             )
-        logp = F.log_softmax(self.logits(obs, raw), dim=-1)
-        logq = F.log_softmax(other.logits(obs, raw), dim=-1)
-        return (logp.exp() * (logp - logq)).sum(dim=-1)
 
     def entropy(self, obs: PyTorchObs) -> th.Tensor:
         """Sum of per-token entropies along a fresh sample (an unbiased estimate of the sequence entropy)."""
