@@ -554,9 +554,8 @@ class GRPO(BaseAlgorithm):
             self.logger.record("rollout/frac_groups_resampled", float((n_groups - n_queries) / n_groups))
         if self._query_seeds_key is not None:
             self.logger.record("rollout/epoch", self.epoch_progress)
-        for key, value in self.last_group_metrics.items():
-            if np.any(np.isfinite(value)):
-                self.logger.record(f"rollout/{key}", float(np.nanmean(value)))
+        for key, mean in _nanmeans(self.last_group_metrics).items():
+            self.logger.record(f"rollout/{key}", mean)
         for name, value in components.items():
             self.logger.record(f"rollout/reward/{name}_mean", float(np.mean(value)))
             self.logger.record(f"rollout/reward/{name}_std", float(np.std(value, ddof=1)) if value.size > 1 else 0.0)
@@ -1027,6 +1026,20 @@ class _RolloutGroups:
 
     def components(self) -> dict[str, np.ndarray]:
         return {key: value.reshape(-1, self.group_size) for key, value in self._components.items()}
+
+
+def _nanmeans(arrays: dict[str, np.ndarray]) -> dict[str, float]:
+    """``float(np.nanmean(value))`` of each array with a finite entry, all arrays (of one shape) in one reduction: the
+    same zero-filled sum over each array, divided by its count of numbers."""
+    if len({value.size for value in arrays.values()}) != 1:
+        return {key: float(np.nanmean(value)) for key, value in arrays.items() if np.any(np.isfinite(value))}
+    table = np.stack([np.asarray(value, dtype=np.float64).reshape(-1) for value in arrays.values()])
+    missing = np.isnan(table)
+    finite = np.isfinite(table).any(axis=1)
+    table[missing] = 0.0
+    with np.errstate(invalid="ignore", divide="ignore"):  # (a key without numbers is left out)
+        means = np.sum(table, axis=1) / np.sum(~missing, axis=1, dtype=np.intp)
+    return {key: float(mean) for key, mean, keep in zip(arrays, means, finite, strict=True) if keep}
 
 
 def _takes_noise(policy_class: Any) -> bool:

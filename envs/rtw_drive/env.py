@@ -452,7 +452,8 @@ class DrivingEnv(gym.Env):
         ``DrivingVecEnv`` calls it for every sub-env of a reset, then builds the observations and infos of all
         sub-envs at once (one row per sub-env of the same arrays :meth:`reset` would copy).
         """
-        self._seed_np_random(seed)
+        if seed is not None:  # (gymnasium's reset(seed=None) leaves np_random as it is)
+            self._seed_np_random(seed)
         scene_seed = None if options is None else options.get("scene_seed")
         if scene_seed is not None:
             if scene_seed not in self.store:
