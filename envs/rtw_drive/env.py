@@ -155,8 +155,10 @@ class SceneStore:
         ``obs="dict"``): the rows hold what :meth:`observation` and :meth:`human_plan` return, looked up once per
         distinct seed.
         """
-        distinct: dict[int, int] = {}
-        where = np.fromiter((distinct.setdefault(int(s), len(distinct)) for s in seeds), dtype=np.intp, count=len(seeds))
+        distinct = dict.fromkeys(seeds)
+        for k, seed in enumerate(distinct):
+            distinct[seed] = k
+        where = np.fromiter(map(distinct.__getitem__, seeds), dtype=np.intp, count=len(seeds))
         human = np.stack([self.human_plan(s) for s in distinct])[where]
         if obs is None:
             return None, human

@@ -100,8 +100,8 @@ class DrivingVecEnv(VecEnv):
         self.metadata = env.metadata
         self.obs_kind = obs
         self.on_invalid = on_invalid
-        #: the sub-envs' current observations, one row each; private (reset / step return copies), so that the rows
-        #: of an old batch can be handed out as the terminal observations of the episodes that started from them
+        #: without wrappers, the sub-envs' current observations, one row each; private (reset / step return copies), so
+        #: that the rows of an old batch can be handed out as the terminal observations of the episodes started from them
         self._obs_batch: Any = None
         self._actions: np.ndarray | None = None
 
@@ -140,12 +140,15 @@ class DrivingVecEnv(VecEnv):
     def _start_episodes(self, seeds: Sequence[int | None], options: Sequence[dict[str, Any] | None]) -> None:
         """Reset every (unwrapped) sub-env, as ``DrivingEnv.reset`` does, with the observations and infos of all of
         them built at once: the same values, from one lookup per distinct scene."""
-        base = self._base
-        for env, seed, option in zip(base, seeds, options, strict=True):
+        scene_seeds = []
+        for env, seed, option in zip(self._base, seeds, options, strict=True):
             env._start_episode(seed, option or None)
-        self._obs_batch, human = self.store.rows([env.scene_seed for env in base], self.obs_kind)  # type: ignore[misc]
-        for i, env in enumerate(base):
-            self.reset_infos[i] = {"scene_id": env.scene.scene_id, "seed": env.scene_seed, "human_plan": human[i]}  # type: ignore[union-attr]
+            scene_seeds.append(env.scene_seed)
+        self._obs_batch, human = self.store.rows(scene_seeds, self.obs_kind)
+        self.reset_infos[:] = [
+            {"scene_id": env.scene.scene_id, "seed": scene_seed, "human_plan": plan}  # type: ignore[union-attr]
+            for env, scene_seed, plan in zip(self._base, scene_seeds, human, strict=True)
+        ]
 
     def _reset_env(self, i: int, seed: int | None, options: dict[str, Any] | None) -> Any:
         obs, self.reset_infos[i] = self.envs[i].reset(seed=seed, options=options or None)
@@ -153,16 +156,17 @@ class DrivingVecEnv(VecEnv):
 
     # ------------------------------------------------------------------ VecEnv API
     def reset(self) -> VecEnvObs:
-        seeds = [s for s in self._seeds if s is not None and s in self.store]
+        seeds = [s for s in dict.fromkeys(self._seeds) if s is not None and s in self.store]
         if seeds:
             self.store.prefetch(seeds)  # one make_scenes call for all new scenes
-        if self.wrapped:
-            self._obs_batch = self._stack([self._reset_env(i, self._seeds[i], self._options[i]) for i in range(self.num_envs)])
+        if self.wrapped:  # the wrapped sub-envs' own observations, stacked (no batch is kept)
+            obs = self._stack([self._reset_env(i, self._seeds[i], self._options[i]) for i in range(self.num_envs)])
         else:
             self._start_episodes(self._seeds, self._options)
+            obs = self._returned()
         self._reset_seeds()
         self._reset_options()
-        return self._returned()
+        return obs
 
     def step_async(self, actions: np.ndarray) -> None:
         self._actions = actions
@@ -205,7 +209,7 @@ class DrivingVecEnv(VecEnv):
         if self.wrapped:
             plans32 = plans.astype(np.float32)
             infos: list[dict[str, Any]] = []
-            observations = self._obs_rows(self._obs_batch)
+            observations: list[Any] = [None] * self.num_envs
             for i, env in enumerate(self.envs):
                 base[i]._pending = (plans32[i], rows[i], float(rewards[i]))
                 obs, reward, terminated, truncated, info = env.step(plans32[i])
@@ -217,8 +221,7 @@ class DrivingVecEnv(VecEnv):
                 else:
                     observations[i] = obs
                 infos.append(info)
-            self._obs_batch = self._stack(observations)
-            return self._returned(), rewards, dones, infos
+            return self._stack(observations), rewards, dones, infos
         # each episode ends: its info is DrivingEnv.step's (the sub-env's last plan and metrics are then cleared by the
         # auto-reset, so they are not set); the terminal observations are the rows of the batch the episodes started from
         terminal = self._obs_rows(self._obs_batch)
