@@ -27,6 +27,8 @@ class GroupRolloutBufferSamples(NamedTuple):
     advantages: th.Tensor
     episode_ids: th.Tensor
     group_ids: th.Tensor
+    #: the reference policy's distribution outputs of the samples (``PlannerPolicy.distribution_outputs``), if kept
+    ref_outputs: th.Tensor | None = None
 
 
 def group_advantages(
@@ -141,6 +143,7 @@ class GroupRolloutBuffer:
         self.raw: th.Tensor | None = None
         self.old_log_prob: th.Tensor | None = None
         self.ref_log_prob: th.Tensor | None = None
+        self.ref_outputs: th.Tensor | None = None
         self.advantages: th.Tensor | None = None
         self.episode_ids: th.Tensor | None = None
         self.group_ids: th.Tensor | None = None
@@ -218,6 +221,7 @@ class GroupRolloutBuffer:
             advantages=self.advantages[idx],
             episode_ids=self.episode_ids[idx],
             group_ids=self.group_ids[idx],
+            ref_outputs=None if self.ref_outputs is None else self.ref_outputs[idx],
         )
 
     def get(

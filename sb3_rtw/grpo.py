@@ -647,11 +647,24 @@ class GRPO(BaseAlgorithm):
         buffer = self.rollout_buffer
         ref_policy = self.ref_policy
 
+        kl_in_loss = self.kl_estimator == "exact" and beta > 0
         if ref_policy is not None:
+            chunk = self.minibatch_size or 4096
+            # where every gradient step takes the whole batch (so the reference's outputs on it are those of the one
+            # chunk below, rows reordered), the logged exact KL reuses them instead of running the reference again
+            keep_outputs = (
+                not kl_in_loss and not self.sync_ref_model and buffer.size <= min(chunk, self.minibatch_size or buffer.size)
+            )
             ref_log_prob = th.empty_like(buffer.old_log_prob)  # type: ignore[arg-type]
+            buffer.ref_outputs = None
             with th.no_grad():
-                for sl, samples in buffer.iterate_in_order(self.minibatch_size or 4096):
-                    ref_log_prob[sl] = ref_policy.log_prob(samples.observations, samples.raw)
+                for sl, samples in buffer.iterate_in_order(chunk):
+                    outputs = ref_policy.distribution_outputs(samples.observations, samples.raw) if keep_outputs else None
+                    if outputs is None:
+                        ref_log_prob[sl] = ref_policy.log_prob(samples.observations, samples.raw)
+                    else:
+                        ref_log_prob[sl] = ref_policy.log_prob_from_outputs(outputs, samples.raw)
+                        buffer.ref_outputs = outputs
             buffer.ref_log_prob = ref_log_prob
 
         n_tokens = self.policy.n_tokens
@@ -680,10 +693,10 @@ class GRPO(BaseAlgorithm):
         for _ in range(self.n_epochs):
             for batch in buffer.get(self.minibatch_size, self._rng):
                 kl_exact = None
-                if ref_policy is not None and not (self.kl_estimator == "exact" and beta > 0):
+                if ref_policy is not None and not kl_in_loss:
                     # the exact KL is only logged: computed without gradient from the policy's forward pass of the loss
                     log_prob, entropy, kl_exact = self.policy.log_prob_entropy_and_kl(
-                        batch.observations, batch.raw, ref_policy
+                        batch.observations, batch.raw, ref_policy, batch.ref_outputs
                     )
                 else:
                     log_prob, entropy = self.policy.log_prob_and_entropy(batch.observations, batch.raw)

@@ -502,3 +502,33 @@ def test_log_prob_entropy_and_kl_equal_the_separate_calls(head: int) -> None:
     assert log_prob.requires_grad
     with pytest.raises(TypeError, match="kl needs"):
         policy.log_prob_entropy_and_kl(obs, raw, _heads()[(head + 3) % 5]())
+
+
+@pytest.mark.parametrize("minibatch_size", [None, 4])
+def test_logged_exact_kl_reuses_the_reference_outputs_where_the_whole_batch_is_one_step(monkeypatch, minibatch_size) -> None:
+    """With one gradient step over the whole batch, the reference runs once per update (for its log-probabilities) and
+    the logged exact KL is computed from those outputs; the weights and the logged KL are those of running it twice."""
+    from sb3_rtw.policies import RunWalkPolicy
+
+    def train(share: bool) -> tuple[list[int], list[dict], th.Tensor]:
+        if not share:
+            monkeypatch.setattr(RunWalkPolicy, "distribution_outputs", lambda self, obs, raw: None)
+        model = _model(make_vec_env(ScoringEnv, n_envs=4, seed=0), group_size=4, batch_size=2, beta=0.1,
+                       minibatch_size=minibatch_size, n_epochs=2)  # fmt: skip
+        out = collecting_logger(model)
+        calls = []
+        head = model.ref_policy._head_output
+        monkeypatch.setattr(model.ref_policy, "_head_output", lambda obs: calls.append(len(obs)) or head(obs))
+        model.learn(24)
+        monkeypatch.undo()
+        return calls, out.rows, th.cat([p.detach().flatten() for p in model.policy.parameters()])
+
+    calls_shared, logs_shared, weights_shared = train(True)
+    calls, logs, weights = train(False)
+    assert th.equal(weights_shared, weights)
+    for shared, apart in zip(logs_shared, logs, strict=True):
+        assert shared["train/kl_ref_exact"] == pytest.approx(apart["train/kl_ref_exact"], rel=1e-5, abs=1e-9)
+    if minibatch_size is None:  # 3 updates of 8 samples: one reference pass each instead of 1 + 2 epochs
+        assert calls_shared == [8] * 3 and calls == [8] * 9
+    else:  # minibatches of 4: the reference runs for every minibatch, as before
+        assert calls_shared == calls

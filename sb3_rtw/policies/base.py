@@ -203,11 +203,13 @@ class PlannerPolicy(BasePolicy):
         return self.log_prob(obs, raw), self.entropy(obs)
 
     def log_prob_entropy_and_kl(
-        self, obs: PyTorchObs, raw: th.Tensor, other: PlannerPolicy
+        self, obs: PyTorchObs, raw: th.Tensor, other: PlannerPolicy, other_outputs: th.Tensor | None = None
     ) -> tuple[th.Tensor, th.Tensor | None, th.Tensor]:
         """:meth:`log_prob_and_entropy`, and :meth:`kl` to ``other`` computed without gradient (GRPO's update when the
         exact KL is only logged); planners override it to share their forward pass between the two.
 
+        :param other_outputs: ``other.distribution_outputs(obs, raw)`` if already computed (then ``other`` is not run
+            again), or None
         :return: ``(log_prob (batch, n_tokens), entropy (batch,) or None, kl (batch, n_tokens))``, the same values as the
             separate calls
         """
@@ -215,6 +217,19 @@ class PlannerPolicy(BasePolicy):
         with th.no_grad():
             kl = self.kl(obs, raw, other)
         return log_prob, entropy, kl
+
+    def distribution_outputs(self, obs: PyTorchObs, raw: th.Tensor) -> th.Tensor | None:
+        """The network outputs ``(batch, ...)`` that this policy's distribution over ``raw`` is built from, one row per
+        sample, or None where the planner does not expose them (then :meth:`log_prob_from_outputs` is not available).
+
+        GRPO keeps the reference policy's outputs from computing the reference log-probabilities, so that the logged
+        exact KL needs no second forward pass of the reference.
+        """
+        return None
+
+    def log_prob_from_outputs(self, outputs: th.Tensor, raw: th.Tensor) -> th.Tensor:
+        """:meth:`log_prob` from :meth:`distribution_outputs` computed already (the same values)."""
+        raise NotImplementedError(f"{type(self).__name__} does not expose its distribution outputs")
 
     @abstractmethod
     def sft_loss(self, obs: PyTorchObs, actions: th.Tensor) -> th.Tensor:

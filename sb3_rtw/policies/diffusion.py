@@ -286,7 +286,7 @@ class DiffusionTrajectoryPolicy(PlannerPolicy):
         return (diff**2).sum(dim=-1) / (2 * self.step_std**2)
 
     def log_prob_entropy_and_kl(
-        self, obs: PyTorchObs, raw: th.Tensor, other: PlannerPolicy
+        self, obs: PyTorchObs, raw: th.Tensor, other: PlannerPolicy, other_outputs: th.Tensor | None = None
     ) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
         """:meth:`log_prob_and_entropy` and, without gradient, :meth:`kl` from the same chain means of the policy."""
         self._check_kl_other(other)

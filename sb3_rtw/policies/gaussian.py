@@ -253,7 +253,10 @@ class RunWalkPolicy(PlannerPolicy):
           :meth:`raw_to_events`);
         - discrete actions: one ``Categorical`` per dimension.
         """
-        out = self._head_output(obs)
+        return self._distribution_of(self._head_output(obs))
+
+    def _distribution_of(self, out: th.Tensor) -> th.distributions.Distribution | list[th.distributions.Categorical]:
+        """:meth:`distribution` from the action net's output ``out``."""
         if self.is_continuous:
             std = th.clamp(self.log_std, LOG_STD_MIN, LOG_STD_MAX).exp()
             if self.noise_kind == "smooth":
@@ -356,15 +359,24 @@ class RunWalkPolicy(PlannerPolicy):
         return self._kl_of(self.distribution(obs), other.distribution(obs))  # type: ignore[attr-defined]
 
     def log_prob_entropy_and_kl(
-        self, obs: PyTorchObs, raw: th.Tensor, other: PlannerPolicy
+        self, obs: PyTorchObs, raw: th.Tensor, other: PlannerPolicy, other_outputs: th.Tensor | None = None
     ) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
-        """:meth:`log_prob_and_entropy` and, without gradient, :meth:`kl` from the same forward pass of the policy."""
+        """:meth:`log_prob_and_entropy` and, without gradient, :meth:`kl` from the same forward pass of the policy (and
+        of ``other`` from ``other_outputs``, its :meth:`distribution_outputs`, when given)."""
         self._check_kl_other(other)
         dist = self.distribution(obs)
         log_prob, entropy = self._log_prob_of(dist, raw), self._entropy_of(dist)
         with th.no_grad():
-            kl = self._kl_of(dist, other.distribution(obs))  # type: ignore[attr-defined]
+            q = other.distribution(obs) if other_outputs is None else other._distribution_of(other_outputs)  # type: ignore[attr-defined]
+            kl = self._kl_of(dist, q)
         return log_prob, entropy, kl
+
+    def distribution_outputs(self, obs: PyTorchObs, raw: th.Tensor) -> th.Tensor:
+        """The action net's output ``(batch, n)`` (the Gaussian's flattened mean, or the concatenated logits)."""
+        return self._head_output(obs)
+
+    def log_prob_from_outputs(self, outputs: th.Tensor, raw: th.Tensor) -> th.Tensor:
+        return self._log_prob_of(self._distribution_of(outputs), raw)
 
     def _check_kl_other(self, other: PlannerPolicy) -> None:
         same_head = isinstance(other, RunWalkPolicy) and other.is_continuous == self.is_continuous

@@ -505,7 +505,7 @@ class TokenTrajectoryPolicy(PlannerPolicy):
         return (logp.exp() * (logp - logq)).sum(dim=-1)
 
     def log_prob_entropy_and_kl(
-        self, obs: PyTorchObs, raw: th.Tensor, other: PlannerPolicy
+        self, obs: PyTorchObs, raw: th.Tensor, other: PlannerPolicy, other_outputs: th.Tensor | None = None
     ) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
         """:meth:`log_prob_and_entropy` and, without gradient, :meth:`kl` from the same forward pass of the policy."""
         self._check_kl_other(other)
