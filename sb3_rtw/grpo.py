@@ -20,6 +20,7 @@ import contextlib
 import copy
 import hashlib
 import math
+import operator
 import os
 import pathlib
 import sys
@@ -553,9 +554,8 @@ class GRPO(BaseAlgorithm):
             self.logger.record("rollout/frac_groups_resampled", float((n_groups - n_queries) / n_groups))
         if self._query_seeds_key is not None:
             self.logger.record("rollout/epoch", self.epoch_progress)
-        for key, value in self.last_group_metrics.items():
-            if np.any(np.isfinite(value)):
-                self.logger.record(f"rollout/{key}", float(np.nanmean(value)))
+        for key, mean in _nanmeans(self.last_group_metrics).items():
+            self.logger.record(f"rollout/{key}", mean)
         for name, value in components.items():
             self.logger.record(f"rollout/reward/{name}_mean", float(np.mean(value)))
             self.logger.record(f"rollout/reward/{name}_std", float(np.std(value, ddof=1)) if value.size > 1 else 0.0)
@@ -595,8 +595,11 @@ class GRPO(BaseAlgorithm):
 
                 slots = np.flatnonzero(active)
                 episodes = first_episode + slot_episode[slots]
-                slot_index = th.as_tensor(slots, device=raw.device)
-                buffer.add(take_row(obs, slots), raw[slot_index], log_prob[slot_index], episodes)
+                if len(slots) == n_slots:  # every slot: the buffer copies the whole batch
+                    buffer.add(obs, raw, log_prob, episodes)
+                else:
+                    slot_index = th.as_tensor(slots, device=raw.device)
+                    buffer.add(take_row(obs, slots), raw[slot_index], log_prob[slot_index], episodes)
                 groups.add_steps(episodes, rewards[slots], [infos[slot] for slot in slots])
                 self.num_timesteps += len(slots)
                 groups.n_discarded += n_slots - len(slots)
@@ -644,11 +647,24 @@ class GRPO(BaseAlgorithm):
         buffer = self.rollout_buffer
         ref_policy = self.ref_policy
 
+        kl_in_loss = self.kl_estimator == "exact" and beta > 0
         if ref_policy is not None:
+            chunk = self.minibatch_size or 4096
+            # where every gradient step takes the whole batch (so the reference's outputs on it are those of the one
+            # chunk below, rows reordered), the logged exact KL reuses them instead of running the reference again
+            keep_outputs = (
+                not kl_in_loss and not self.sync_ref_model and buffer.size <= min(chunk, self.minibatch_size or buffer.size)
+            )
             ref_log_prob = th.empty_like(buffer.old_log_prob)  # type: ignore[arg-type]
+            buffer.ref_outputs = None
             with th.no_grad():
-                for sl, samples in buffer.iterate_in_order(self.minibatch_size or 4096):
-                    ref_log_prob[sl] = ref_policy.log_prob(samples.observations, samples.raw)
+                for sl, samples in buffer.iterate_in_order(chunk):
+                    outputs = ref_policy.distribution_outputs(samples.observations, samples.raw) if keep_outputs else None
+                    if outputs is None:
+                        ref_log_prob[sl] = ref_policy.log_prob(samples.observations, samples.raw)
+                    else:
+                        ref_log_prob[sl] = ref_policy.log_prob_from_outputs(outputs, samples.raw)
+                        buffer.ref_outputs = outputs
             buffer.ref_log_prob = ref_log_prob
 
         n_tokens = self.policy.n_tokens
@@ -676,22 +692,26 @@ class GRPO(BaseAlgorithm):
             return
         for _ in range(self.n_epochs):
             for batch in buffer.get(self.minibatch_size, self._rng):
-                log_prob, entropy = self.policy.log_prob_and_entropy(batch.observations, batch.raw)
+                kl_exact = None
+                if ref_policy is not None and not kl_in_loss:
+                    # the exact KL is only logged: computed without gradient from the policy's forward pass of the loss
+                    log_prob, entropy, kl_exact = self.policy.log_prob_entropy_and_kl(
+                        batch.observations, batch.raw, ref_policy, batch.ref_outputs
+                    )
+                else:
+                    log_prob, entropy = self.policy.log_prob_and_entropy(batch.observations, batch.raw)
                 advantages = batch.advantages.unsqueeze(1)  # (samples, 1)
                 log_ratio = importance_log_ratio(log_prob, batch.old_log_prob, self.importance_sampling_level)
                 ratio = th.exp(log_ratio)
                 clipped_ratio = th.clamp(ratio, 1.0 - clip_low, 1.0 + clip_high)
                 surrogate = th.min(ratio * advantages, clipped_ratio * advantages).expand(-1, n_tokens)
 
-                kl_k3 = kl_exact = None
+                kl_k3 = None
                 if ref_policy is not None:
                     ref_log_ratio = th.clamp(batch.ref_log_prob - log_prob, -MAX_LOG_RATIO, MAX_LOG_RATIO)  # type: ignore[operator]
                     kl_k3 = th.exp(ref_log_ratio) - ref_log_ratio - 1.0
-                    if self.kl_estimator == "exact" and beta > 0:
+                    if kl_exact is None:  # in the loss: with its own forward pass, as the gradient needs
                         kl_exact = self.policy.kl(batch.observations, batch.raw, ref_policy)
-                    else:
-                        with th.no_grad():
-                            kl_exact = self.policy.kl(batch.observations, batch.raw, ref_policy)
                     kl = kl_exact if self.kl_estimator == "exact" else kl_k3
                     per_token_loss = -(surrogate - beta * kl)
                 else:
@@ -967,6 +987,8 @@ class _RolloutGroups:
         if not rows:
             return
         index = np.fromiter((episode for episode, _ in rows), dtype=np.int64, count=len(rows))
+        if self._store_table(index, [row for _, row in rows]):
+            return
         for key in dict.fromkeys(key for _, row in rows for key in row):
             values = [row.get(key) for _, row in rows]
             try:  # (numpy reads None as NaN: those episodes lack the key, as a missing key does)
@@ -985,6 +1007,27 @@ class _RolloutGroups:
                 self._metrics[key] = np.full(self.n_episodes, np.nan)
             self._metrics[key][index[keep]] = numbers[keep]
 
+    def _store_table(self, index: np.ndarray, rows: list[Any]) -> bool:
+        """:meth:`end_episodes`'s common case at the cost of one array conversion: every row is a mapping with the
+        keys of the first, in any order, and every value a real number (no None). Returns False (nothing stored)
+        otherwise, and the general path stores the rows."""
+        keys = list(rows[0])
+        if not all(isinstance(row, dict) and len(row) == len(keys) for row in rows):
+            return False
+        get = operator.itemgetter(*keys)  # (one key: the value itself, not a tuple)
+        try:
+            table = np.array([get(row) for row in rows])
+        except (KeyError, TypeError, ValueError):  # a row lacks a key of the first, or ragged / odd values
+            return False
+        if table.dtype.kind not in "biuf" or table.size != len(rows) * len(keys) or table.ndim != min(len(keys), 2):
+            return False
+        table = table.astype(np.float64, copy=False).reshape(len(rows), len(keys))
+        for column, key in enumerate(keys):
+            if key not in self._metrics:
+                self._metrics[key] = np.full(self.n_episodes, np.nan)
+            self._metrics[key][index] = table[:, column]
+        return True
+
     def returns(self) -> np.ndarray:
         return self._returns.reshape(-1, self.group_size)
 
@@ -996,6 +1039,20 @@ class _RolloutGroups:
 
     def components(self) -> dict[str, np.ndarray]:
         return {key: value.reshape(-1, self.group_size) for key, value in self._components.items()}
+
+
+def _nanmeans(arrays: dict[str, np.ndarray]) -> dict[str, float]:
+    """``float(np.nanmean(value))`` of each array with a finite entry, all arrays (of one shape) in one reduction: the
+    same zero-filled sum over each array, divided by its count of numbers."""
+    if len({value.size for value in arrays.values()}) != 1:
+        return {key: float(np.nanmean(value)) for key, value in arrays.items() if np.any(np.isfinite(value))}
+    table = np.stack([np.asarray(value, dtype=np.float64).reshape(-1) for value in arrays.values()])
+    missing = np.isnan(table)
+    finite = np.isfinite(table).any(axis=1)
+    table[missing] = 0.0
+    with np.errstate(invalid="ignore", divide="ignore"):  # (a key without numbers is left out)
+        means = np.sum(table, axis=1) / np.sum(~missing, axis=1, dtype=np.intp)
+    return {key: float(mean) for key, mean, keep in zip(arrays, means, finite, strict=True) if keep}
 
 
 def _takes_noise(policy_class: Any) -> bool:

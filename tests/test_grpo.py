@@ -471,3 +471,64 @@ def test_clone_mode_trains_on_identity_env() -> None:
     model = GRPO("MlpPolicy", env, group_size=4, batch_size=2, seed=0)
     model.learn(8)
     assert model._replay.mode == "clone"
+
+
+def _heads() -> list:
+    from sb3_rtw.policies import DiffusionTrajectoryPolicy, RunWalkPolicy, TokenTrajectoryPolicy
+
+    obs_space, plan = spaces.Box(-1.0, 1.0, (6,), np.float32), spaces.Box(-1.0, 1.0, (8, 3), np.float32)
+    return [
+        lambda: RunWalkPolicy(obs_space, plan, lambda _: 1e-3, net_arch=[16]),  # smooth noise
+        lambda: RunWalkPolicy(obs_space, plan, lambda _: 1e-3, net_arch=[16], noise="independent"),
+        lambda: RunWalkPolicy(obs_space, spaces.MultiDiscrete([3, 4]), lambda _: 1e-3, net_arch=[16]),
+        lambda: TokenTrajectoryPolicy(obs_space, plan, lambda _: 1e-3, net_arch=[16], n_bins=8),
+        lambda: DiffusionTrajectoryPolicy(obs_space, plan, lambda _: 1e-3, net_arch=[16]),
+    ]
+
+
+@pytest.mark.parametrize("head", range(5), ids=["smooth", "independent", "categorical", "token", "diffusion"])
+def test_log_prob_entropy_and_kl_equal_the_separate_calls(head: int) -> None:
+    """GRPO's update takes the logged exact KL from the loss's forward pass (log_prob_entropy_and_kl): the same values
+    as log_prob_and_entropy and kl called apart, the log-probabilities with their gradient, the KL without."""
+    th.manual_seed(0)
+    policy, other = _heads()[head](), _heads()[head]()
+    obs = th.rand(12, 6) * 2 - 1
+    with th.no_grad():
+        raw, _, _ = policy.sample(obs)
+    log_prob, entropy, kl = policy.log_prob_entropy_and_kl(obs, raw, other)
+    apart_log_prob, apart_entropy = policy.log_prob_and_entropy(obs, raw)
+    assert th.equal(log_prob, apart_log_prob) and th.equal(entropy, apart_entropy)
+    assert th.equal(kl, policy.kl(obs, raw, other)) and not kl.requires_grad and (kl > 0).all()
+    assert log_prob.requires_grad
+    with pytest.raises(TypeError, match="kl needs"):
+        policy.log_prob_entropy_and_kl(obs, raw, _heads()[(head + 3) % 5]())
+
+
+@pytest.mark.parametrize("minibatch_size", [None, 4])
+def test_logged_exact_kl_reuses_the_reference_outputs_where_the_whole_batch_is_one_step(monkeypatch, minibatch_size) -> None:
+    """With one gradient step over the whole batch, the reference runs once per update (for its log-probabilities) and
+    the logged exact KL is computed from those outputs; the weights and the logged KL are those of running it twice."""
+    from sb3_rtw.policies import RunWalkPolicy
+
+    def train(share: bool) -> tuple[list[int], list[dict], th.Tensor]:
+        if not share:
+            monkeypatch.setattr(RunWalkPolicy, "distribution_outputs", lambda self, obs, raw: None)
+        model = _model(make_vec_env(ScoringEnv, n_envs=4, seed=0), group_size=4, batch_size=2, beta=0.1,
+                       minibatch_size=minibatch_size, n_epochs=2)  # fmt: skip
+        out = collecting_logger(model)
+        calls = []
+        head = model.ref_policy._head_output
+        monkeypatch.setattr(model.ref_policy, "_head_output", lambda obs: calls.append(len(obs)) or head(obs))
+        model.learn(24)
+        monkeypatch.undo()
+        return calls, out.rows, th.cat([p.detach().flatten() for p in model.policy.parameters()])
+
+    calls_shared, logs_shared, weights_shared = train(True)
+    calls, logs, weights = train(False)
+    assert th.equal(weights_shared, weights)
+    for shared, apart in zip(logs_shared, logs, strict=True):
+        assert shared["train/kl_ref_exact"] == pytest.approx(apart["train/kl_ref_exact"], rel=1e-5, abs=1e-9)
+    if minibatch_size is None:  # 3 updates of 8 samples: one reference pass each instead of 1 + 2 epochs
+        assert calls_shared == [8] * 3 and calls == [8] * 9
+    else:  # minibatches of 4: the reference runs for every minibatch, as before
+        assert calls_shared == calls
