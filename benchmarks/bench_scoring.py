@@ -4,8 +4,9 @@ For each call shape "scenes x plans per scene" (default 1x8, 8x8, 64x1, 64x8, 8x
 navtest scenes with the human plan plus noisy variants (as a sampling policy would produce), full PDMS + EPDMS
 with tracking, the per-scene caches already built (warm), and reports plans/s, ms per call and us per plan. Each
 call draws a new random set of scenes from a set of 512 (a training step scores a new subset of its scene set every
-call); after the warm-up the scorer's scene pool holds all 512 (``rtw_drive.scoring.batch``), as it comes to hold a
-training run's scene set, so a call gathers no per-call view (before the pool, every call built one).
+call); the scorer's scene pool holds all 512 before timing (``rtw_drive.scoring.pool_scenes``), as it comes to hold
+a training run's scene set after its first steps, so a call gathers no per-call view (before the pool, every call
+built one).
 
 ``--compare COMMIT`` runs the same matrix on that commit's tree (exported with ``git archive`` into a temporary
 folder) in a separate process, alternating the two trees ``--rounds`` times, and reports the medians and the ratio
@@ -99,6 +100,8 @@ def _worker(args: argparse.Namespace) -> dict:
     pool = _load_scenes(args.scenes_from, POOL)
     for scene in pool:
         scoring.get_cache(scene).variant(True)  # warm: maps, agents, PDM-Closed reference, human scores
+    if hasattr(scoring, "pool_scenes"):  # steady state: the scene set pooled (trees before it had no pool)
+        scoring.pool_scenes(pool)
     rng = np.random.default_rng(0)
     results = {}
     for text in args.shapes:

@@ -58,3 +58,18 @@ def test_whole_scorer_agrees_across_backends():
     assert set(fast) == set(ref)
     for key in ref:
         np.testing.assert_allclose(fast[key], ref[key], rtol=1e-9, atol=1e-9, err_msg=key)
+
+
+def test_raster_codes_kernel_matches_numpy():
+    """The compiled raster lookup gives the numpy lookup's codes, inside, on the edges of and outside the rasters."""
+    scenes = make_scenes("navtest", suite_seeds("navtest")[:5])
+    bank = scoring.batch.Batch([scoring.get_cache(s) for s in scenes]).masks
+    rng = np.random.default_rng(3)
+    rows = np.repeat(np.arange(5), 40)
+    x = bank.x0[rows, None] + rng.uniform(-0.2, 1.2, (200, 30)) * bank.cell[rows, None] * bank.nx[rows, None]
+    y = bank.y0[rows, None] + rng.uniform(-0.2, 1.2, (200, 30)) * bank.cell[rows, None] * bank.ny[rows, None]
+    x[:, 0] = bank.x0[rows]  # exactly on the raster's edge
+    fast, ref = _both(bank.codes, rows[:, None], x, y)
+    np.testing.assert_array_equal(fast, ref)
+    assert fast.dtype == ref.dtype
+    assert (ref == bank.outside_code).any() and (ref != bank.outside_code).any()

@@ -84,3 +84,14 @@ def test_an_edited_scene_is_not_scored_from_the_pool():
     fresh = scoring.score(part, plans)
     for k in fresh:
         np.testing.assert_array_equal(after[k], fresh[k], err_msg=k)
+
+
+def test_pool_scenes_pools_a_set_up_front(scenes):
+    assert scoring.pool_scenes(scenes[:5]) == 5
+    caches = [scoring.get_cache(s) for s in scenes[:5]]
+    rows = batch_mod._POOL.lookup(tuple(map(id, caches[::-1])), True)
+    np.testing.assert_array_equal(rows, [4, 3, 2, 1, 0])
+    assert scoring.pool_scenes(scenes[3:7]) == 7  # the new ones added, the pooled ones kept
+    assert scoring.Scorer().prepare(scenes[7:9]) >= 0.0 and _pool_size() == 9
+    batch_mod.clear_batches()
+    assert scoring.Scorer().prepare(scenes[:2], pool=False) >= 0.0 and _pool_size() == 0

@@ -66,7 +66,16 @@ The rules are in docs/scoring.md and in the metric modules; the ones that live h
 """
 
 from rtw_drive.scoring.aggregation import CONVENTIONS, EXTRA_KEYS, SCORE_KEYS
-from rtw_drive.scoring.api import Scorer, human_filter_input, score, score_flat, score_human, score_states, track_plans
+from rtw_drive.scoring.api import (
+    Scorer,
+    human_filter_input,
+    pool_scenes,
+    score,
+    score_flat,
+    score_human,
+    score_states,
+    track_plans,
+)
 from rtw_drive.scoring.batch import DT, ON_INVALID, clear_batches
 from rtw_drive.scoring.cache import SceneCache, build_cache, clear_cache, get_cache, reference_trajectory
 from rtw_drive.scoring.route_lanes import ROUTE_LANES, on_route_lane_ids
@@ -86,6 +95,7 @@ __all__ = [
     "get_cache",
     "human_filter_input",
     "on_route_lane_ids",
+    "pool_scenes",
     "reference_trajectory",
     "score",
     "score_flat",

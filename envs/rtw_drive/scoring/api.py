@@ -22,7 +22,15 @@ import numpy as np
 from rtw_drive import METRIC_KEYS
 from rtw_drive.scenes.scene import N_PLAN, N_STATES, Scene
 from rtw_drive.scoring.aggregation import EXTRA_KEYS, _apply_invalid, _empty_keys, _epdms_sub, _finish
-from rtw_drive.scoring.batch import Batch, check_on_invalid, get_batch, sanitize, states_from_xyhv, to_world
+from rtw_drive.scoring.batch import (
+    Batch,
+    check_on_invalid,
+    get_batch,
+    pool_caches,
+    sanitize,
+    states_from_xyhv,
+    to_world,
+)
 from rtw_drive.scoring.cache import (
     SceneCache,
     _stored_caches,
@@ -281,6 +289,24 @@ def score_states(
     return _score_states_core(batch, rows[cidx], states, np.ones(n), np.zeros(n), navsim_compat)
 
 
+def pool_scenes(scenes: Sequence[Scene], *, navsim_compat: bool = True, route_lanes: str = DEFAULT_ROUTE_LANES) -> int:
+    """Put a scene set that will be scored again and again (a training set) into the scorer's scene pool now:
+    every later call whose scenes are all pooled gathers no per-call view of them (docs/scoring.md section 10).
+    The scorer pools the scenes it sees come back by itself after a few calls; this only saves those calls.
+    Builds the scenes' caches and their ``navsim_compat`` variant first; returns the number of pooled scenes.
+
+    :param scenes: the scenes (at most ``rtw_drive.scoring.batch.POOL_MAX_SCENES`` are kept, the last ones)
+    :param navsim_compat: the variant to build (the pool serves a variant once every pooled scene has it)
+    :param route_lanes: the caches' on-route lanes (see :func:`score`)
+    """
+    navsim_compat = _check_compat(navsim_compat)
+    route_lanes = check_route_lanes(route_lanes)
+    caches = [get_cache(s, route_lanes) for s in scenes]
+    for c in caches:
+        c.variant(navsim_compat)
+    return pool_caches(caches)
+
+
 class Scorer:
     """Holds scoring options; scenes keep their own caches (see :func:`get_cache`).
 
@@ -296,9 +322,13 @@ class Scorer:
         self.navsim_compat = _check_compat(navsim_compat)
         self.route_lanes = check_route_lanes(route_lanes)
 
-    def prepare(self, scenes: Sequence[Scene]) -> float:
+    def prepare(self, scenes: Sequence[Scene], pool: bool = True) -> float:
         """Build the caches of the scenes now (for this scorer's ``navsim_compat`` and ``route_lanes``); returns the
-        seconds it took for the parts not built before."""
+        seconds it took for the parts not built before.
+
+        :param scenes: the scenes
+        :param pool: also put them into the scorer's scene pool (:func:`pool_scenes`)
+        """
         total = 0.0
         for s in scenes:
             cache = _stored_caches(s).get(self.route_lanes)
@@ -307,6 +337,8 @@ class Scorer:
                 cache = get_cache(s, self.route_lanes)
                 cache.variant(self.navsim_compat)
                 total += cache.build_seconds - before
+        if pool:
+            pool_scenes(scenes, navsim_compat=self.navsim_compat, route_lanes=self.route_lanes)
         return float(total)
 
     def score(

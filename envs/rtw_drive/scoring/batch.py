@@ -351,8 +351,32 @@ class _Pool:
         self.ready = set()
         self.missed = 0
 
+    def add(self, caches: list[SceneCache]) -> int:
+        """Pool these caches now (with the pooled ones, or instead of them past :data:`POOL_MAX_SCENES`)."""
+        pool = list(self.batch.caches) if self.batch is not None else []
+        known = set(self.rows)
+        fresh = list({id(c): c for c in caches if id(c) not in known}.values())
+        if not fresh:
+            return len(pool)
+        if len(pool) + len(fresh) > POOL_MAX_SCENES:
+            pool = []
+        pool = (pool + fresh)[-POOL_MAX_SCENES:]
+        self.batch = Batch(pool)
+        self.rows = {id(c): i for i, c in enumerate(pool)}
+        for k in list(self.rows):
+            self.seen.pop(k, None)
+        self.ready = set()
+        self.missed = 0
+        return len(pool)
+
 
 _POOL = _Pool()
+
+
+def pool_caches(caches: list[SceneCache]) -> int:
+    """Put these caches into the scene pool now (see :class:`_Pool`; a scene set known in advance, such as a
+    training set, then skips the few calls the pool would take to fill itself); returns the pool's size."""
+    return _POOL.add(list(caches))
 
 
 def get_batch(caches: list[SceneCache], navsim_compat: bool = True) -> tuple[Batch, np.ndarray]:

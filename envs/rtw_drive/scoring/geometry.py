@@ -35,6 +35,7 @@ import shapely
 from scipy import ndimage
 
 from rtw_drive.scenes.vehicle import EGO_FRONT, EGO_LENGTH, EGO_REAR, EGO_WIDTH
+from rtw_drive.scoring import kernels
 
 #: Distance from the rear axle to the box centre, forward.
 EGO_CENTER_OFFSET = (EGO_FRONT - EGO_REAR) / 2.0
@@ -583,6 +584,15 @@ class MaskBank:
         x = np.asarray(x, dtype=np.float64)
         y = np.asarray(y, dtype=np.float64)
         idx = np.asarray(idx)
+        if (kernels.backend() == "numba" and x.shape == y.shape and x.size and idx.ndim == x.ndim
+                and idx.shape[0] == x.shape[0] and all(d == 1 for d in idx.shape[1:])):  # fmt: skip
+            # one scene per leading row (the scorer's case): the compiled lookup, the same arithmetic
+            rows = idx.reshape(-1).astype(np.int64)
+            out = np.empty(x.shape, dtype=self.labels.dtype)
+            _codes_kernel(rows, np.ascontiguousarray(x).reshape(len(rows), -1), np.ascontiguousarray(y).reshape(len(rows), -1),
+                          self.x0, self.y0, 1.0 / self.cell, self.nx, self.ny, self.offset, self.labels,
+                          self.outside_code, out.reshape(len(rows), -1))  # fmt: skip
+            return out
         inv = 1.0 / self.cell[idx]
         fx = (x - self.x0[idx]) * inv
         fy = (y - self.y0[idx]) * inv
@@ -639,3 +649,18 @@ def _inside_any(table: tuple, sidx: np.ndarray, x: np.ndarray, y: np.ndarray) ->
         if len(q):
             out[q[shapely.contains_xy(polys[pid], x[q], y[q])]] = True
     return out
+
+
+@kernels.jit
+def _codes_kernel(rows, x, y, x0, y0, inv, nx, ny, offset, labels, outside, out):  # pragma: no cover - compiled
+    """:meth:`MaskBank.codes` for (R, K) points, row r in scene ``rows[r]``: the same operations point by point."""
+    for r in range(x.shape[0]):
+        s = rows[r]
+        sx0, sy0, sinv, snx, sny, soff = x0[s], y0[s], inv[s], nx[s], ny[s], offset[s]
+        for k in range(x.shape[1]):
+            fx = (x[r, k] - sx0) * sinv
+            fy = (y[r, k] - sy0) * sinv
+            if fx >= 0.0 and fx < snx and fy >= 0.0 and fy < sny:
+                out[r, k] = labels[soff + int(fy) * snx + int(fx)]
+            else:
+                out[r, k] = outside
