@@ -24,7 +24,7 @@ EXTRA_KEYS = (
     "nc_epdms", "ep_epdms", "ttc_epdms", "ddc_v1_1", "comfort_v2", "epdms_unfiltered", "progress", "ec_available",
     "invalid",
 )  # fmt: skip
-#: Keys of :func:`_finish` that an invalid plan gets 0 for.
+#: Keys of :func:`finish_scores` that an invalid plan gets 0 for.
 _ZEROED = (*SCORE_KEYS, "nc_epdms", "ep_epdms", "ttc_epdms", "ddc_v1_1", "comfort_v2", "epdms_unfiltered", "progress")
 
 
@@ -38,7 +38,7 @@ def epdms_multiplier(raw: dict[str, np.ndarray]) -> np.ndarray:
     return raw["nc_epdms"] * raw["dac"] * raw["ddc"] * raw["tlc"]
 
 
-def _finish(
+def finish_scores(
     raw: dict[str, np.ndarray],
     ref_pdms: np.ndarray,
     ref_epdms: np.ndarray,
@@ -58,18 +58,20 @@ def _finish(
     out["ep"] = progress.ego_progress_pdms(raw["progress"], pdms_multiplier(raw), ref_pdms, navsim_compat=navsim_compat)
     out["ep_epdms"] = progress.ego_progress_epdms(raw["progress"], epdms_multiplier(raw), ref_epdms)
     out["pdms"] = aggregate.pdms(raw["nc"], raw["dac"], out["ep"], raw["ttc"], raw["comfort"])
-    out["epdms_unfiltered"] = aggregate.epdms(**_epdms_sub(out), ec_available=ec_available)
+    out["epdms_unfiltered"] = aggregate.epdms(**epdms_sub_scores(out), ec_available=ec_available)
     return out
 
 
-def _epdms_sub(d: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+def epdms_sub_scores(d: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     """The nine EPDMS sub-scores of a result (its EPDMS variants of NC, EP and TTC)."""
     sub = {k: d[k] for k in aggregate.EPDMS_KEYS}
     sub["nc"], sub["ep"], sub["ttc"] = d["nc_epdms"], d["ep_epdms"], d["ttc_epdms"]
     return sub
 
 
-def _empty_keys() -> list[str]:
+def result_keys() -> list[str]:
+    """Every key of a result of :func:`rtw_drive.scoring.score` (the metrics contract, the extras and the
+    open-loop keys per convention), as an empty call returns them."""
     keys = [*METRIC_KEYS, *EXTRA_KEYS]
     for conv in CONVENTIONS:
         for t in open_loop.HORIZONS_S:
@@ -78,7 +80,8 @@ def _empty_keys() -> list[str]:
     return keys
 
 
-def _apply_invalid(out: dict[str, np.ndarray], invalid: np.ndarray) -> None:
+def apply_invalid(out: dict[str, np.ndarray], invalid: np.ndarray) -> None:
+    """Mark the plans that had NaN / inf (``on_invalid="zero"``): their scores 0, their collisions 1, in place."""
     out["invalid"] = invalid.astype(np.float64)
     if not invalid.any():
         return

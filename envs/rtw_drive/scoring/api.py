@@ -21,7 +21,7 @@ import numpy as np
 
 from rtw_drive import METRIC_KEYS
 from rtw_drive.scenes.scene import N_PLAN, N_STATES, Scene
-from rtw_drive.scoring.aggregation import EXTRA_KEYS, _apply_invalid, _empty_keys, _epdms_sub, _finish
+from rtw_drive.scoring.aggregation import EXTRA_KEYS, apply_invalid, epdms_sub_scores, finish_scores, result_keys
 from rtw_drive.scoring.batch import (
     Batch,
     check_on_invalid,
@@ -33,9 +33,9 @@ from rtw_drive.scoring.batch import (
 )
 from rtw_drive.scoring.cache import (
     SceneCache,
-    _stored_caches,
     get_cache,
     reference_progress,
+    stored_caches,
     track_scene_plans,
 )
 from rtw_drive.scoring.metrics import aggregate, open_loop
@@ -124,8 +124,8 @@ def _score_states_core(batch: Batch, cidx: np.ndarray, states: np.ndarray, ec: n
         ref_e = batch.take_variant("ref_epdms", cidx, navsim_compat)
     else:
         ref_p, ref_e = plan_refs
-    out = _finish(raw, ref_p, ref_e, hc, ec, ec_available, navsim_compat)
-    out["epdms"] = aggregate.filtered_epdms(_epdms_sub(out), _human_table(batch, cidx, navsim_compat), ec_available)
+    out = finish_scores(raw, ref_p, ref_e, hc, ec, ec_available, navsim_compat)
+    out["epdms"] = aggregate.filtered_epdms(epdms_sub_scores(out), _human_table(batch, cidx, navsim_compat), ec_available)
     return out
 
 
@@ -134,7 +134,7 @@ def _score_core(caches: list[SceneCache], cidx: np.ndarray, plans: np.ndarray, i
                 refs: tuple[np.ndarray, np.ndarray] | None = None) -> dict[str, np.ndarray]:  # fmt: skip
     n = len(plans)
     if n == 0:
-        return {k: np.zeros(0) for k in _empty_keys()}
+        return {k: np.zeros(0) for k in result_keys()}
     batch, rows = get_batch(caches, navsim_compat)
     plan_refs = None if refs is None else (refs[0][cidx], refs[1][cidx])
     cidx = rows[cidx]  # from here on, rows of the batch
@@ -142,7 +142,7 @@ def _score_core(caches: list[SceneCache], cidx: np.ndarray, plans: np.ndarray, i
     ec, ec_available = extended_comfort_pass(batch, cidx, states, previous_plans, navsim_compat)
     out = _score_states_core(batch, cidx, states, ec, ec_available, navsim_compat, plan_refs)
     open_loop_into(out, batch, caches, cidx, plans, poses)
-    _apply_invalid(out, invalid)
+    apply_invalid(out, invalid)
     return out
 
 
@@ -331,7 +331,7 @@ class Scorer:
         """
         total = 0.0
         for s in scenes:
-            cache = _stored_caches(s).get(self.route_lanes)
+            cache = stored_caches(s).get(self.route_lanes)
             if cache is None or self.navsim_compat not in cache.variants:
                 before = 0.0 if cache is None else cache.build_seconds
                 cache = get_cache(s, self.route_lanes)

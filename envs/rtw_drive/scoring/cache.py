@@ -434,7 +434,7 @@ def _fingerprint(scene: Scene) -> tuple:
     )
 
 
-def _stored_caches(scene: Scene) -> dict[str, SceneCache]:
+def stored_caches(scene: Scene) -> dict[str, SceneCache]:
     """The scene's stored caches by ``route_lanes`` ({} when none is stored or the scene changed since)."""
     entry = scene.__dict__.get(_CACHE_KEY)
     if entry is None or not isinstance(entry[1], dict) or entry[0] != _fingerprint(scene):
@@ -451,7 +451,7 @@ def get_cache(scene: Scene, route_lanes: str = DEFAULT_ROUTE_LANES) -> SceneCach
         cache = entry[1].get(route_lanes)
         if cache is not None and entry[0] == _fingerprint(scene):
             return cache
-    caches = _stored_caches(scene)
+    caches = stored_caches(scene)
     cache = caches.get(route_lanes)
     if cache is None:
         cache = _with_route_lanes(next(iter(caches.values())), route_lanes) if caches else build_cache(scene, route_lanes)

@@ -67,7 +67,9 @@ def savgol_matrix(n: int, window: int, poly: int, deriv: int = 0) -> np.ndarray:
     return savgol_filter(np.eye(n), window, poly, deriv=deriv, delta=DT, axis=0)
 
 
-def _filt(y: np.ndarray, window: int, poly: int, deriv: int = 0) -> np.ndarray:
+def savgol_rounded(y: np.ndarray, window: int, poly: int, deriv: int = 0) -> np.ndarray:
+    """The Savitzky-Golay filter of (..., T) signals along the last axis (:func:`savgol_matrix`), rounded to 8
+    decimals, each row's product on its own."""
     return np.round(rows_matmul(y, savgol_matrix(y.shape[-1], window, poly, deriv).T), DECIMALS)
 
 
@@ -80,7 +82,7 @@ def unwrap(heading: np.ndarray) -> np.ndarray:
 
 def _yaw_signals(heading: np.ndarray) -> dict[str, np.ndarray]:
     h = unwrap(heading)
-    return {"yaw_rate": _filt(h, YAW_WINDOW, 2, 1), "yaw_accel": _filt(h, YAW_WINDOW, 3, 2)}
+    return {"yaw_rate": savgol_rounded(h, YAW_WINDOW, 2, 1), "yaw_accel": savgol_rounded(h, YAW_WINDOW, 3, 2)}
 
 
 def comfort_signals(lon_accel: np.ndarray, lat_accel: np.ndarray | None, heading: np.ndarray) -> dict[str, np.ndarray]:
@@ -88,10 +90,10 @@ def comfort_signals(lon_accel: np.ndarray, lat_accel: np.ndarray | None, heading
     n = lon_accel.shape[-1]
     mag = np.abs(lon_accel) if lat_accel is None else np.hypot(lon_accel, lat_accel)
     out = {
-        "lon_accel": _filt(lon_accel, n, 2),
-        "lat_accel": np.zeros_like(lon_accel) if lat_accel is None else _filt(lat_accel, n, 2),
-        "jerk": _filt(_filt(mag, ACCEL_WINDOW, 2), n, 2, 1),
-        "lon_jerk": _filt(_filt(lon_accel, ACCEL_WINDOW, 2), n, 2, 1),
+        "lon_accel": savgol_rounded(lon_accel, n, 2),
+        "lat_accel": np.zeros_like(lon_accel) if lat_accel is None else savgol_rounded(lat_accel, n, 2),
+        "jerk": savgol_rounded(savgol_rounded(mag, ACCEL_WINDOW, 2), n, 2, 1),
+        "lon_jerk": savgol_rounded(savgol_rounded(lon_accel, ACCEL_WINDOW, 2), n, 2, 1),
     }
     out.update(_yaw_signals(heading))
     return out
@@ -107,12 +109,12 @@ def comfort_signals_v2(
     """The six filtered signals of C2 (NAVSIM v2 / nuPlan), each (N, T); ``yaw_rate`` and ``yaw_accel`` are the
     states the longitudinal acceleration is moved to the box centre with."""
     mag = np.abs(lon_accel) if lat_accel is None else np.hypot(lon_accel, lat_accel)
-    lon_c = _filt(lon_accel + CENTER_OFFSET * (yaw_rate**2 + yaw_accel), ACCEL_WINDOW, 2)
+    lon_c = savgol_rounded(lon_accel + CENTER_OFFSET * (yaw_rate**2 + yaw_accel), ACCEL_WINDOW, 2)
     out = {
         "lon_accel": lon_c,
-        "lat_accel": np.zeros_like(lon_accel) if lat_accel is None else _filt(lat_accel, ACCEL_WINDOW, 2),
-        "jerk": _filt(_filt(mag, ACCEL_WINDOW, 2), JERK_WINDOW, 2, 1),
-        "lon_jerk": _filt(lon_c, JERK_WINDOW, 2, 1),
+        "lat_accel": np.zeros_like(lon_accel) if lat_accel is None else savgol_rounded(lat_accel, ACCEL_WINDOW, 2),
+        "jerk": savgol_rounded(savgol_rounded(mag, ACCEL_WINDOW, 2), JERK_WINDOW, 2, 1),
+        "lon_jerk": savgol_rounded(lon_c, JERK_WINDOW, 2, 1),
     }
     out.update(_yaw_signals(heading))
     return out

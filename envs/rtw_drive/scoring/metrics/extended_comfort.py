@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from rtw_drive.scoring.metrics.comfort import ACCEL_WINDOW, JERK_WINDOW, YAW_WINDOW, _filt, unwrap
+from rtw_drive.scoring.metrics.comfort import ACCEL_WINDOW, JERK_WINDOW, YAW_WINDOW, savgol_rounded, unwrap
 
 MAX_ACCEL_RMS = 0.7
 MAX_JERK_RMS = 0.5
@@ -27,13 +27,13 @@ _BOUNDS = {"accel": MAX_ACCEL_RMS, "jerk": MAX_JERK_RMS, "yaw_rate": MAX_YAW_RAT
 def ec_features(lon_accel: np.ndarray, heading: np.ndarray, lat_accel: np.ndarray | None = None) -> dict[str, np.ndarray]:
     """The four filtered EC features of (N, T) sequences (filtered over these T states only)."""
     mag = np.abs(lon_accel) if lat_accel is None else np.hypot(lon_accel, lat_accel)
-    accel = _filt(mag, ACCEL_WINDOW, 2)
+    accel = savgol_rounded(mag, ACCEL_WINDOW, 2)
     h = unwrap(heading)
     return {
         "accel": accel,
-        "jerk": _filt(accel, JERK_WINDOW, 2, 1),
-        "yaw_rate": _filt(h, YAW_WINDOW, 2, 1),
-        "yaw_accel": _filt(h, YAW_WINDOW, 2, 2),
+        "jerk": savgol_rounded(accel, JERK_WINDOW, 2, 1),
+        "yaw_rate": savgol_rounded(h, YAW_WINDOW, 2, 1),
+        "yaw_accel": savgol_rounded(h, YAW_WINDOW, 2, 2),
     }
 
 
