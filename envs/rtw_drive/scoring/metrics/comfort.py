@@ -261,11 +261,25 @@ def _kernel_matrices(n: int) -> tuple[np.ndarray, np.ndarray]:
     return mats, reach
 
 
+@lru_cache(maxsize=8)
+def _whole_sequence_factors(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """The whole-sequence filters (window = n, order 2: the quadratic fitted to all n steps, or its derivative)
+    have rank <= 3: (2, n, 3) and (2, 3, n) factors U, W with y @ M.T = (y @ W.T) @ U.T to ~1e-16 (truncated SVD),
+    36 products per step instead of n."""
+    us, ws = np.zeros((2, n, 3)), np.zeros((2, 3, n))
+    for f, deriv in enumerate((0, 1)):
+        u, sv, vt = np.linalg.svd(savgol_matrix(n, n, 2, deriv))
+        r = min(3, int((sv > 1e-12 * sv[0]).sum()))
+        us[f, :, :r] = u[:, :r] * sv[:r]
+        ws[f, :r] = vt[:r]
+    return us, ws
+
+
 def _comfort_compiled(lon, heading, yaw_rate, yaw_accel, with_c1: bool) -> tuple[np.ndarray, np.ndarray]:
     n, t = lon.shape
     c1, c2 = np.ones(n, dtype=bool), np.ones(n, dtype=bool)
     args = (np.ascontiguousarray(a, dtype=np.float64) for a in (lon, heading, yaw_rate, yaw_accel))
-    _comfort_kernel(*args, *_kernel_matrices(t), with_c1, c1, c2)
+    _comfort_kernel(*args, *_kernel_matrices(t), *_whole_sequence_factors(t), with_c1, c1, c2)
     return c1, c2
 
 
@@ -290,6 +304,19 @@ def _k_filter(m, reach, y, out):  # pragma: no cover - compiled
 
 
 @kernels.jit
+def _k_lowrank(u, w, y, out):  # pragma: no cover - compiled
+    """out = round(y @ (u @ w).T, 8) through the (3,) coefficients ``w @ y``."""
+    t = y.shape[0]
+    c0 = c1 = c2 = 0.0
+    for j in range(t):
+        c0 += w[0, j] * y[j]
+        c1 += w[1, j] * y[j]
+        c2 += w[2, j] * y[j]
+    for i in range(t):
+        out[i] = np.rint((u[i, 0] * c0 + u[i, 1] * c1 + u[i, 2] * c2) * _K_SCALE) / _K_SCALE
+
+
+@kernels.jit
 def _k_within(sig, bound):  # pragma: no cover - compiled
     for i in range(sig.shape[0]):
         if not abs(sig[i]) < bound:
@@ -306,7 +333,7 @@ def _k_lon_ok(sig):  # pragma: no cover - compiled
 
 
 @kernels.jit
-def _comfort_kernel(lon, heading, yaw_rate, yaw_accel, mats, reach, with_c1, c1, c2):  # pragma: no cover - compiled
+def _comfort_kernel(lon, heading, yaw_rate, yaw_accel, mats, reach, low_u, low_w, with_c1, c1, c2):  # pragma: no cover
     """C (if ``with_c1``) and C2 of each plan, :func:`comfort_both`'s filters and checks plan by plan."""
     n, t = lon.shape
     h = np.empty(t)
@@ -330,17 +357,17 @@ def _comfort_kernel(lon, heading, yaw_rate, yaw_accel, mats, reach, with_c1, c1,
             continue
         lon_p = lon[p]
         if with_c1:
-            _k_filter(mats[2], reach[2], lon_p, f1)  # lon accel, whole sequence
+            _k_lowrank(low_u[0], low_w[0], lon_p, f1)  # lon accel, whole sequence
             ok = _k_lon_ok(f1)
             if ok:
                 _k_filter(mats[3], reach[3], lon_p, f2)  # window 8
-                _k_filter(mats[4], reach[4], f2, f3)  # its derivative: longitudinal jerk
+                _k_lowrank(low_u[1], low_w[1], f2, f3)  # its derivative (whole sequence): longitudinal jerk
                 ok = _k_within(f3, MAX_LON_JERK)
             if ok:
                 for j in range(t):
                     x[j] = abs(lon_p[j])
                 _k_filter(mats[3], reach[3], x, f2)
-                _k_filter(mats[4], reach[4], f2, f3)  # jerk
+                _k_lowrank(low_u[1], low_w[1], f2, f3)  # jerk
                 ok = _k_within(f3, MAX_JERK)
             c1[p] = ok
         for j in range(t):
