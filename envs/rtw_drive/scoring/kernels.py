@@ -1,12 +1,19 @@
 """Compiled kernels (numba) for the scorer's sequential parts, with the numpy code as the reference.
 
-The tracker's 40 closed-loop steps cannot be vectorised over time: each step's command reads the state the
-previous step produced. Vectorised over plans with numpy, a step costs about 65 array operations whatever the
-number of plans, which makes the tracker a fixed ~4 ms per call for 8 plans or 512 (docs/scoring.md section 10).
-The kernels here run the same arithmetic plan by plan, step by step, compiled: every operation of the numpy
-version in the same order (additions and products are IEEE-exact in both, so those agree bit for bit; ``sin``,
-``cos`` and ``tan`` come from the C library here and from numpy's own loops there, which may differ in the last
-bit). Each plan is computed on its own, so a plan's result does not depend on the other plans of the call.
+The kernels live next to the numpy code they replace; this module chooses between them and compiles:
+
+- the tracker's 40 closed-loop steps (:mod:`rtw_drive.scoring.tracking`): they cannot be vectorised over time, each
+  step's command reads the state the previous step produced; vectorised over plans with numpy, a step costs about
+  65 array operations whatever the number of plans (a fixed ~4 ms per call for 8 plans or 512);
+- the comfort tests C, C2 and HC (:mod:`rtw_drive.scoring.metrics.comfort`): twelve filters, their rounding and
+  the bounds, one plan at a time, stopping at a plan's first failed check;
+- the raster-code lookup of the map queries (:class:`rtw_drive.scoring.geometry.MaskBank`).
+
+They run the numpy code's arithmetic plan by plan in the same order (additions and products are IEEE-exact in
+both, so those agree bit for bit). ``sin``, ``cos`` and ``tan`` come from the C library here and from numpy's
+own loops there, and the comfort filters sum in another order than BLAS (the rounding to 8 decimals absorbs that
+but at a rounding boundary), so scores agree to about 1e-14 (``tests/test_kernels.py``). Each plan is computed on
+its own, so a plan's result does not depend on the other plans of the call.
 
 The backend is chosen once per process: ``numba`` when it can be imported (a dependency of rtw_drive), else the
 numpy code with a warning; ``RTW_DRIVE_KERNELS=numpy`` in the environment or :func:`set_backend` picks the numpy
