@@ -341,33 +341,29 @@ class _Pool:
         self.missed += len(key)
         if 2 * known < len(key) or self.missed < len(self.rows):
             return
-        pool = list(self.batch.caches) if self.batch is not None else []
-        if len(pool) + len(self.seen) > POOL_MAX_SCENES:
-            pool = []
-        pool += [c for c in self.seen.values()][-POOL_MAX_SCENES:]
-        self.batch = Batch(pool)
-        self.rows = {id(c): i for i, c in enumerate(pool)}
+        self._build(list(self.seen.values()))
         self.seen = weakref.WeakValueDictionary()
-        self.ready = set()
-        self.missed = 0
 
     def add(self, caches: list[SceneCache]) -> int:
         """Pool these caches now (with the pooled ones, or instead of them past :data:`POOL_MAX_SCENES`)."""
+        fresh = list({id(c): c for c in caches if id(c) not in self.rows}.values())
+        if fresh:
+            self._build(fresh)
+            for k in self.rows:
+                self.seen.pop(k, None)
+        return len(self.rows)
+
+    def _build(self, fresh: list[SceneCache]) -> None:
+        """Rebuild the pool's batch over its caches and ``fresh`` ones (only the last :data:`POOL_MAX_SCENES` of
+        ``fresh`` where both together would exceed it)."""
         pool = list(self.batch.caches) if self.batch is not None else []
-        known = set(self.rows)
-        fresh = list({id(c): c for c in caches if id(c) not in known}.values())
-        if not fresh:
-            return len(pool)
         if len(pool) + len(fresh) > POOL_MAX_SCENES:
             pool = []
         pool = (pool + fresh)[-POOL_MAX_SCENES:]
         self.batch = Batch(pool)
         self.rows = {id(c): i for i, c in enumerate(pool)}
-        for k in list(self.rows):
-            self.seen.pop(k, None)
         self.ready = set()
         self.missed = 0
-        return len(pool)
 
 
 _POOL = _Pool()

@@ -557,6 +557,7 @@ class MaskBank:
         self.x0 = np.array([m.x0 for m in masks])
         self.y0 = np.array([m.y0 for m in masks])
         self.cell = np.array([m.cell for m in masks])
+        self.inv_cell = 1.0 / self.cell
         self.nx = np.array([m.nx for m in masks])
         self.ny = np.array([m.ny for m in masks])
         self.outside_code = masks[0].outside_code if masks else 0
@@ -590,10 +591,10 @@ class MaskBank:
             rows = idx.reshape(-1).astype(np.int64)
             out = np.empty(x.shape, dtype=self.labels.dtype)
             _codes_kernel(rows, np.ascontiguousarray(x).reshape(len(rows), -1), np.ascontiguousarray(y).reshape(len(rows), -1),
-                          self.x0, self.y0, 1.0 / self.cell, self.nx, self.ny, self.offset, self.labels,
+                          self.x0, self.y0, self.inv_cell, self.nx, self.ny, self.offset, self.labels,
                           self.outside_code, out.reshape(len(rows), -1))  # fmt: skip
             return out
-        inv = 1.0 / self.cell[idx]
+        inv = self.inv_cell[idx]
         fx = (x - self.x0[idx]) * inv
         fy = (y - self.y0[idx]) * inv
         nx = self.nx[idx]

@@ -26,6 +26,8 @@ from __future__ import annotations
 import os
 import warnings
 
+import numpy as np
+
 BACKENDS = ("numba", "numpy")
 
 try:
@@ -72,3 +74,14 @@ def jit(func):
     if numba is None:  # pragma: no cover
         return func
     return numba.njit(cache=True, nogil=True)(func)
+
+
+_PI = float(np.pi)
+_TWO_PI = 2.0 * np.pi
+
+
+@jit
+def wrap_angle(angle):  # pragma: no cover - compiled
+    """One angle wrapped to [-pi, pi) with a floor, as ``rtw_drive.scoring.tracking.fast_wrap`` and
+    ``rtw_drive.scoring.metrics.comfort.unwrap`` write it (the identity, exactly, within [-pi, pi))."""
+    return angle - _TWO_PI * np.floor((angle + _PI) / _TWO_PI)

@@ -65,6 +65,13 @@ INITIAL_CURVATURE_PENALTY = 1e-10
 STOPPING_GAIN = 0.5
 STOPPING_VELOCITY = 0.2
 
+# the controller's and the bicycle's constant factors (the numpy steps and the compiled kernel read the same ones)
+_B_LON = TRACKING_HORIZON * DT
+_NEG_LON_GAIN = -(_B_LON * Q_LONGITUDINAL / (_B_LON * Q_LONGITUDINAL * _B_LON + R_LONGITUDINAL))
+_ACC_BLEND = DT / (DT + ACCEL_TIME_CONSTANT)
+_ST_BLEND = DT / (DT + STEERING_TIME_CONSTANT)
+_STEP_TURN = DT / EGO_WHEELBASE
+
 _VELOCITY_FIT_CACHE: dict[tuple[int, bool], np.ndarray] = {}
 
 
@@ -125,13 +132,25 @@ def fit_profiles(poses: np.ndarray, navsim_compat: bool = True) -> tuple[np.ndar
 
 def _fit_profiles_t(poses_f: np.ndarray, navsim_compat: bool = True) -> tuple[np.ndarray, np.ndarray]:
     """Field-major version: (3, M+1, N) x, y, heading rows -> (M, N) velocity and curvature profiles."""
-    h = poses_f[2, :-1]
-    proj = np.diff(poses_f[0], axis=0) * np.cos(h) + np.diff(poses_f[1], axis=0) * np.sin(h)  # (M, N)
-    m = proj.shape[0]
-    # (M, N), each plan on its own; C order, so that the fit and the steps read contiguous rows
-    velocity = np.ascontiguousarray(cols_matmul(_velocity_fit_matrix(m, navsim_compat), proj))
-    dh = fast_wrap(np.diff(poses_f[2], axis=0))
+    velocity, dh = _velocity_and_turns(poses_f, _reference_trig(poses_f), navsim_compat)
     return velocity, _fit_curvature(velocity * DT, dh)
+
+
+def _reference_trig(poses_f: np.ndarray) -> np.ndarray:
+    """(M, 2, N) sine and cosine of the headings of (3, M+1, N) reference poses but the last."""
+    sc = np.empty((poses_f.shape[1] - 1, 2, poses_f.shape[2]))
+    np.sin(poses_f[2, :-1], out=sc[:, 0])
+    np.cos(poses_f[2, :-1], out=sc[:, 1])
+    return sc
+
+
+def _velocity_and_turns(poses_f: np.ndarray, sc: np.ndarray, navsim_compat: bool) -> tuple[np.ndarray, np.ndarray]:
+    """The (M, N) velocity profile fitted to (3, M+1, N) reference poses (``sc``: :func:`_reference_trig`) and the
+    (M, N) wrapped heading changes the curvature fit reads."""
+    proj = np.diff(poses_f[0], axis=0) * sc[:, 1] + np.diff(poses_f[1], axis=0) * sc[:, 0]  # (M, N)
+    # (M, N), each plan on its own; C order, so that the fit and the steps read contiguous rows
+    velocity = np.ascontiguousarray(cols_matmul(_velocity_fit_matrix(proj.shape[0], navsim_compat), proj))
+    return velocity, fast_wrap(np.diff(poses_f[2], axis=0))
 
 
 def _fit_curvature(vdt: np.ndarray, dh: np.ndarray) -> np.ndarray:
@@ -352,22 +371,18 @@ def _track_fields(
     first[SPEED], first[ACCEL], first[YAW_RATE], first[STEER] = speed, accel, yaw_rate, steering
     if t_len < 2:
         return _states_layout(out)
+    sc_all = _reference_trig(ref_f)  # (T - 1, 2, N): for the velocity fit and the steps' lateral errors
+    vel_prof, dh = _velocity_and_turns(ref_f, sc_all, navsim_compat)  # (M, N)
     if kernels.backend() == "numba":
-        sc = np.empty((t_len - 1, 2, n))  # sine and cosine of the reference headings, for the fit and the steps
-        np.sin(ref_f[2, :-1], out=sc[:, 0])
-        np.cos(ref_f[2, :-1], out=sc[:, 1])
-        proj = np.diff(ref_f[0], axis=0) * sc[:, 1] + np.diff(ref_f[1], axis=0) * sc[:, 0]  # as _fit_profiles_t
-        velocity = np.ascontiguousarray(cols_matmul(_velocity_fit_matrix(t_len - 1, navsim_compat), proj))
         states = np.empty((n, t_len, N_STATE_FIELDS))
-        _track_kernel(ref_f, sc, velocity, fast_wrap(np.diff(ref_f[2], axis=0)), first, _LAT_ROWS, states)
+        _track_kernel(ref_f, sc_all, vel_prof, dh, first, _LAT_ROWS, states)
         return states
-    vel_prof, curv_prof = _fit_profiles_t(ref_f, navsim_compat)  # (M, N)
+    curv_prof = _fit_curvature(vel_prof * DT, dh)
     n_prof = vel_prof.shape[0]
-    b_lon = TRACKING_HORIZON * DT
-    neg_lon_gain = np.array(-(b_lon * Q_LONGITUDINAL / (b_lon * Q_LONGITUDINAL * b_lon + R_LONGITUDINAL)))
-    acc_blend = np.array(DT / (DT + ACCEL_TIME_CONSTANT))
-    st_blend = np.array(DT / (DT + STEERING_TIME_CONSTANT))
-    step_turn = np.array(DT / EGO_WHEELBASE)
+    neg_lon_gain = np.array(_NEG_LON_GAIN)
+    acc_blend = np.array(_ACC_BLEND)
+    st_blend = np.array(_ST_BLEND)
+    step_turn = np.array(_STEP_TURN)
     neg_stop_gain = np.array(-STOPPING_GAIN)
     # what the steps read that no simulated state changes, for all steps at once
     steps = np.arange(t_len - 1)
@@ -376,9 +391,6 @@ def _track_fields(
     weights = _step_weights(n)
     ref_xy = ref_f[:2]  # (2, T, N)
     rh_all = ref_f[2]
-    sc_all = np.empty((t_len - 1, 2, n))
-    np.sin(rh_all[:-1], out=sc_all[:, 0])
-    np.cos(rh_all[:-1], out=sc_all[:, 1])
     stop_ref_all = v_ref_all <= STOPPING_VELOCITY
     any_stop_ref = stop_ref_all.any(axis=1).tolist()
     tan_st = np.tan(first[STEER])
@@ -473,17 +485,12 @@ def track(
 _K_MU = CURVATURE_RATE_PENALTY / DT**2
 _K_MU2 = _K_MU * 2.0
 _K_FIRST = INITIAL_CURVATURE_PENALTY - _K_MU
-_K_NEG_LON_GAIN = -(TRACKING_HORIZON * DT * Q_LONGITUDINAL / (TRACKING_HORIZON * DT * Q_LONGITUDINAL * TRACKING_HORIZON * DT
-                                                             + R_LONGITUDINAL))  # fmt: skip
-_K_ACC_BLEND = DT / (DT + ACCEL_TIME_CONSTANT)
-_K_ST_BLEND = DT / (DT + STEERING_TIME_CONSTANT)
-_K_STEP_TURN = DT / EGO_WHEELBASE
 _K_A0, _K_A1, _K_A2 = (float(v) for v in _SCALE_A[:, 0])
 _K_B0, _K_B1, _K_B2 = (float(v) for v in _SCALE_B[:, 0])
 _K_W = tuple(float(_LAT[k]) for k in ("k0", "k1", "k2", "c1", "c2", "c3", "d1", "d2", "d3"))
 _K_Q1 = float(Q_LATERAL[1])
 _K_MAX_STEER = float(MAX_STEERING)
-_K_PI, _K_TWO_PI = float(np.pi), float(_TWO_PI)
+_k_wrap = kernels.wrap_angle
 assert Q_LATERAL[0] == 1.0 and Q_LATERAL[2] == 0.0, "the kernel writes out nuPlan's lateral costs (1, 10, 0)"
 
 
@@ -550,7 +557,7 @@ def _track_kernel(ref_f, sc, velocity, dh, first, lat_rows, out):  # pragma: no 
                 s4 += lat_rows[4, j] * c
             lat = (y - ref_f[1, t, i]) * sc[t, 1, i] - (x - ref_f[0, t, i]) * sc[t, 0, i]
             head = _k_wrap(h - ref_f[2, t, i])
-            acc_cmd = (v - v_ref) * _K_NEG_LON_GAIN
+            acc_cmd = (v - v_ref) * _NEG_LON_GAIN
             # the lateral one-step LQR (_lateral_step)
             adt = acc_cmd * DT
             va = (v * acc_cmd) * DT
@@ -571,11 +578,11 @@ def _track_kernel(ref_f, sc, velocity, dh, first, lat_rows, out):  # pragma: no 
                 acc_cmd = -STOPPING_GAIN * (v - v_ref)
                 sr_cmd = 0.0
             # kinematic bicycle with first-order command lags
-            a_new = a + (acc_cmd - a) * _K_ACC_BLEND
-            sr_upd = _K_ST_BLEND * sr_cmd
+            a_new = a + (acc_cmd - a) * _ACC_BLEND
+            sr_upd = _ST_BLEND * sr_cmd
             x_new = x + (np.cos(h) * v) * DT
             y_new = y + (np.sin(h) * v) * DT
-            h_new = _k_wrap((v * tan_st) * _K_STEP_TURN + h)
+            h_new = _k_wrap((v * tan_st) * _STEP_TURN + h)
             v_new = v + a_new * DT
             st_new = min(max(sr_upd * DT + st, -_K_MAX_STEER), _K_MAX_STEER)
             tan_st = np.tan(st_new)
@@ -584,9 +591,3 @@ def _track_kernel(ref_f, sc, velocity, dh, first, lat_rows, out):  # pragma: no 
             row[0], row[1], row[2], row[3], row[4] = x_new, y_new, h_new, v_new, a_new
             row[5], row[6], row[7], row[8] = yr_new, st_new, sr_upd, (yr_new - yr) / DT
             x, y, h, v, a, yr, st = x_new, y_new, h_new, v_new, a_new, yr_new, st_new
-
-
-@kernels.jit
-def _k_wrap(angle):  # pragma: no cover - compiled
-    """:func:`fast_wrap` of one angle (the identity, exactly, within [-pi, pi))."""
-    return angle - _K_TWO_PI * np.floor((angle + _K_PI) / _K_TWO_PI)

@@ -227,18 +227,17 @@ def history_comfort(
         return np.ones(lon.shape[0])
     zeros = np.zeros_like(past_lon)
     lon_all = np.concatenate([past_lon, lon], axis=-1)
+    heading_all = np.concatenate([past_heading, heading], axis=-1)
     yaw_rate_all = np.concatenate([zeros, yaw_rate], axis=-1)
     yaw_accel_all = np.concatenate([zeros, yaw_accel], axis=-1)
     if kernels.backend() == "numba" and lon_all.ndim == 2:
-        heading_all = np.concatenate([past_heading, heading], axis=-1)
         return _comfort_compiled(lon_all, heading_all, yaw_rate_all, yaw_accel_all, False)[1].astype(np.float64)
     # the signals of comfort_signals_v2 (no lateral acceleration), the two yaw filters in one product
     (lon_c,) = _filt_many(lon_all + CENTER_OFFSET * (yaw_rate_all**2 + yaw_accel_all), (ACCEL_WINDOW, 2, 0))
     (mag_8,) = _filt_many(np.abs(lon_all), (ACCEL_WINDOW, 2, 0))
     (jerk,) = _filt_many(mag_8, (JERK_WINDOW, 2, 1))
     (lon_jerk,) = _filt_many(lon_c, (JERK_WINDOW, 2, 1))
-    yaw_r, yaw_a = _filt_many(unwrap(np.concatenate([past_heading, heading], axis=-1)), (YAW_WINDOW, 2, 1),
-                              (YAW_WINDOW, 3, 2))  # fmt: skip
+    yaw_r, yaw_a = _filt_many(unwrap(heading_all), (YAW_WINDOW, 2, 1), (YAW_WINDOW, 3, 2))
     sig = {"lon_accel": lon_c, "lat_accel": np.zeros_like(lon_all), "jerk": jerk, "lon_jerk": lon_jerk,
            "yaw_rate": yaw_r, "yaw_accel": yaw_a}  # fmt: skip
     return is_comfortable(sig).astype(np.float64)
@@ -246,11 +245,11 @@ def history_comfort(
 
 @lru_cache(maxsize=8)
 def _kernel_matrices(n: int) -> tuple[np.ndarray, np.ndarray]:
-    """(6, n, n) transposed filters of the kernel (yaw rate, yaw acceleration, whole-sequence smoothing, window-8
-    smoothing, whole-sequence derivative, window-15 derivative) and (6, n, 2) the range of output steps each input
-    step reaches (a Savitzky-Golay filter's nonzeros in a column are contiguous: the window's reach, and the
-    edge rows)."""
-    specs = ((YAW_WINDOW, 2, 1), (YAW_WINDOW, 3, 2), (n, 2, 0), (ACCEL_WINDOW, 2, 0), (n, 2, 1), (JERK_WINDOW, 2, 1))
+    """(4, n, n) transposed windowed filters of the kernel (yaw rate, yaw acceleration, window-8 smoothing, window-15
+    derivative) and (4, n, 2) the range of output steps each input step reaches (a Savitzky-Golay filter's nonzeros
+    in a column are contiguous: the window's reach, and the edge rows). The whole-sequence filters go through
+    :func:`_whole_sequence_factors`."""
+    specs = ((YAW_WINDOW, 2, 1), (YAW_WINDOW, 3, 2), (ACCEL_WINDOW, 2, 0), (JERK_WINDOW, 2, 1))
     mats = np.ascontiguousarray(np.stack([savgol_matrix(n, *spec).T for spec in specs]))
     reach = np.zeros((len(specs), n, 2), dtype=np.int64)
     for f, m in enumerate(mats):
@@ -284,8 +283,7 @@ def _comfort_compiled(lon, heading, yaw_rate, yaw_accel, with_c1: bool) -> tuple
 
 
 _K_SCALE = 10.0**DECIMALS
-_K_TWO_PI = 2.0 * np.pi
-_K_PI = float(np.pi)
+_k_wrap = kernels.wrap_angle
 
 
 @kernels.jit
@@ -344,8 +342,7 @@ def _comfort_kernel(lon, heading, yaw_rate, yaw_accel, mats, reach, low_u, low_w
         h[0] = heading[p, 0]
         run = 0.0
         for j in range(1, t):
-            d = heading[p, j] - heading[p, j - 1]
-            d = d - _K_TWO_PI * np.floor((d + _K_PI) / _K_TWO_PI)
+            d = _k_wrap(heading[p, j] - heading[p, j - 1])
             run = d if j == 1 else run + d
             h[j] = heading[p, 0] + run
         _k_filter(mats[0], reach[0], h, yaw_r)
@@ -360,27 +357,27 @@ def _comfort_kernel(lon, heading, yaw_rate, yaw_accel, mats, reach, low_u, low_w
             _k_lowrank(low_u[0], low_w[0], lon_p, f1)  # lon accel, whole sequence
             ok = _k_lon_ok(f1)
             if ok:
-                _k_filter(mats[3], reach[3], lon_p, f2)  # window 8
+                _k_filter(mats[2], reach[2], lon_p, f2)  # window 8
                 _k_lowrank(low_u[1], low_w[1], f2, f3)  # its derivative (whole sequence): longitudinal jerk
                 ok = _k_within(f3, MAX_LON_JERK)
             if ok:
                 for j in range(t):
                     x[j] = abs(lon_p[j])
-                _k_filter(mats[3], reach[3], x, f2)
+                _k_filter(mats[2], reach[2], x, f2)
                 _k_lowrank(low_u[1], low_w[1], f2, f3)  # jerk
                 ok = _k_within(f3, MAX_JERK)
             c1[p] = ok
         for j in range(t):
             x[j] = lon_p[j] + CENTER_OFFSET * (yaw_rate[p, j] * yaw_rate[p, j] + yaw_accel[p, j])
-        _k_filter(mats[3], reach[3], x, f1)  # C2's longitudinal acceleration at the box centre
+        _k_filter(mats[2], reach[2], x, f1)  # C2's longitudinal acceleration at the box centre
         ok = _k_lon_ok(f1)
         if ok:
-            _k_filter(mats[5], reach[5], f1, f3)
+            _k_filter(mats[3], reach[3], f1, f3)
             ok = _k_within(f3, MAX_LON_JERK)
         if ok:
             for j in range(t):
                 x[j] = abs(lon_p[j])
-            _k_filter(mats[3], reach[3], x, f2)
-            _k_filter(mats[5], reach[5], f2, f3)
+            _k_filter(mats[2], reach[2], x, f2)
+            _k_filter(mats[3], reach[3], f2, f3)
             ok = _k_within(f3, MAX_JERK)
         c2[p] = ok
