@@ -432,12 +432,14 @@ class DrivingEnv(gym.Env):
             self._np_random.bit_generator.state = state
             self._np_random_seed = int(seed)
 
-    def _info(self) -> dict[str, Any]:
+    def _info(self, human_plan: np.ndarray | None = None) -> dict[str, Any]:
+        """The episode's info; ``human_plan``: the scene's human plan as an array of the caller's (default a copy of
+        the store's)."""
         assert self.scene is not None and self.scene_seed is not None
         return {
             "scene_id": self.scene.scene_id,
             "seed": self.scene_seed,
-            "human_plan": self.store.human_plan(self.scene_seed).copy(),
+            "human_plan": self.store.human_plan(self.scene_seed).copy() if human_plan is None else human_plan,
         }
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:

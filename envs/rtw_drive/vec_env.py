@@ -145,10 +145,7 @@ class DrivingVecEnv(VecEnv):
             env._start_episode(seed, option or None)
             scene_seeds.append(env.scene_seed)
         self._obs_batch, human = self.store.rows(scene_seeds, self.obs_kind)
-        self.reset_infos[:] = [
-            {"scene_id": env.scene.scene_id, "seed": scene_seed, "human_plan": plan}  # type: ignore[union-attr]
-            for env, scene_seed, plan in zip(self._base, scene_seeds, human, strict=True)
-        ]
+        self.reset_infos[:] = [env._info(plan) for env, plan in zip(self._base, human, strict=True)]
 
     def _reset_env(self, i: int, seed: int | None, options: dict[str, Any] | None) -> Any:
         obs, self.reset_infos[i] = self.envs[i].reset(seed=seed, options=options or None)
@@ -227,14 +224,7 @@ class DrivingVecEnv(VecEnv):
         terminal = self._obs_rows(self._obs_batch)
         _, human = self.store.rows([env.scene_seed for env in base], None)  # type: ignore[misc]
         infos = [
-            {
-                "scene_id": env.scene.scene_id,  # type: ignore[union-attr]
-                "seed": env.scene_seed,
-                "human_plan": human[i],
-                "metrics": rows[i],
-                "TimeLimit.truncated": False,
-                "terminal_observation": terminal[i],
-            }
+            {**env._info(human[i]), "metrics": rows[i], "TimeLimit.truncated": False, "terminal_observation": terminal[i]}
             for i, env in enumerate(base)
         ]
         # auto-reset: the next scene comes from each sub-env's np_random
