@@ -191,15 +191,36 @@ def test_compiled_kernel_matches_numpy(navsim_compat):
     """The compiled tracker and the numpy one agree to the last bits (only sin, cos and tan may round
     differently), states and derived fields alike, over moving, stopped, wrapping and infeasible plans."""
     plans, start, speed, accel, yaw_rate = _random_tracking_inputs(400, 3)
+    out = _track_both(plans, start, speed, accel, yaw_rate, navsim_compat=navsim_compat)
+    np.testing.assert_allclose(out["numba"], out["numpy"], rtol=1e-9, atol=1e-9)
+
+
+def _track_both(*args, navsim_compat: bool = True) -> dict[str, np.ndarray]:
     out = {}
     for name in kernels.BACKENDS:
         previous = kernels.set_backend(name)
         try:
-            out[name] = track(plans, start, speed, accel, yaw_rate, navsim_compat=navsim_compat)
+            out[name] = track(*args, navsim_compat=navsim_compat)
         finally:
             kernels.set_backend(previous)
-    np.testing.assert_allclose(out["numba"], out["numpy"], rtol=1e-9, atol=1e-9)
-    assert (out["numba"] == out["numpy"]).mean() > 0.5  # most entries bit for bit
+    return out
+
+
+def test_compiled_kernel_is_the_numpy_arithmetic_bit_for_bit_where_trigonometry_is_exact():
+    """Straight plans along x with zero headings (sin 0, cos 0 and tan 0 are exact in every C library and in numpy):
+    the kernel's additions and products are the numpy code's, in its order, so every value agrees bit for bit on
+    any CPU, speeding up, braking, stopping and standing alike."""
+    rng = np.random.default_rng(4)
+    n = 200
+    t = np.arange(1, 9) * 0.5
+    v0 = rng.uniform(0.0, 15.0, n)
+    acc = rng.uniform(-4.0, 2.0, n)
+    x = np.maximum.accumulate(np.maximum(v0[:, None] * t + 0.5 * acc[:, None] * t**2, 0.0), axis=1)
+    x[: n // 10] = 0.0  # standing still: the stopping controller
+    plans = np.stack([x, np.zeros_like(x), np.zeros_like(x)], axis=-1)
+    out = _track_both(plans, np.zeros(3), v0, acc, np.zeros(n))
+    np.testing.assert_array_equal(out["numba"], out["numpy"])
+    assert np.ptp(out["numpy"][:, -1, SPEED]) > 5.0  # (the plans do span slow and fast ends)
 
 
 def test_set_backend_names_the_choices():
