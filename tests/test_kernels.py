@@ -73,3 +73,104 @@ def test_raster_codes_kernel_matches_numpy():
     np.testing.assert_array_equal(fast, ref)
     assert fast.dtype == ref.dtype
     assert (ref == bank.outside_code).any() and (ref != bank.outside_code).any()
+
+
+def _wild_tracked(n_scenes: int = 24, per_scene: int = 8, seed: int = 4):
+    """Tracked navtest plans scaled and bent far from the human one, so that many touch agents."""
+    from rtw_drive.scoring.api import _track
+
+    scenes = make_scenes("navtest", suite_seeds("navtest")[:n_scenes])
+    rng = np.random.default_rng(seed)
+    human = np.stack([np.asarray(s.human_plan, dtype=np.float64) for s in scenes])
+    plans = human[:, None] * rng.uniform(0.2, 2.5, (n_scenes, per_scene, 1, 1))
+    plans[..., 1] += rng.normal(0.0, 4.0, (n_scenes, per_scene, 1)) * (np.arange(1, 9) / 8.0) ** 2
+    plans = plans.reshape(-1, 8, 3)
+    batch = scoring.batch.Batch([scoring.get_cache(s) for s in scenes])
+    cidx = np.repeat(np.arange(n_scenes), per_scene)
+    states, poses = _track(batch, cidx, plans, True)
+    return batch, cidx, states, plans, poses
+
+
+def test_contact_hits_match_numpy():
+    """The compiled contact search finds exactly the numpy search's same-step and projected overlaps."""
+    from rtw_drive.scoring.contacts import find_hits
+    from rtw_drive.scoring.geometry import ego_box
+
+    batch, cidx, states, _, _ = _wild_tracked()
+    centers, _, cos_h, sin_h = ego_box(states)
+    fast, ref = _both(find_hits, batch, cidx, states, centers, (cos_h, sin_h))
+    same = lambda h: sorted(zip(h.plan.tolist(), h.agent.tolist(), h.step.tolist(), strict=True))
+    proj = lambda h: sorted(zip(h.ttc_plan.tolist(), h.ttc_agent.tolist(), h.ttc_step.tolist(),
+                                h.ttc_projection.tolist(), strict=True))  # fmt: skip
+    assert same(fast) == same(ref) and len(same(ref)) > 20
+    assert proj(fast) == proj(ref) and len(proj(ref)) > 20
+    assert set(ref.ttc_projection.tolist()) == {1, 2, 3}
+
+
+def test_waypoint_overlaps_match_numpy():
+    from rtw_drive.scoring.passes import open_loop_collisions
+
+    batch, cidx, _, plans, poses = _wild_tracked(seed=5)
+    fast, ref = _both(open_loop_collisions, batch, cidx, plans, poses)
+    np.testing.assert_array_equal(fast, ref)
+    assert ref.any() and not ref.all()
+
+
+def _polygon_table(polys):
+    import shapely
+    from rtw_drive.scoring.geometry import ring_segments
+
+    polys = np.array(polys, dtype=object)
+    segs, start = ring_segments(polys)
+    return (polys, shapely.bounds(polys), np.zeros(1, dtype=np.int64), np.array([len(polys)]), (segs, start))
+
+
+def test_point_in_polygon_kernel_matches_shapely():
+    """Strictly inside one of the polygons, as shapely's ``contains_xy``: holes, several parts, concave and collinear
+    vertices, and points on vertices, on edges and on rays through vertices (the kernel leaves those it cannot decide
+    exactly to shapely)."""
+    import shapely
+    from rtw_drive.scoring.geometry import _inside_any, _inside_kernel
+
+    polys = [
+        shapely.Polygon([(0, 0), (10, 0), (10, 10), (0, 10)], holes=[[(3, 3), (6, 3), (6, 6), (3, 6)]]),
+        shapely.Polygon([(12, 0), (20, 0), (20, 2), (14, 2), (14, 8), (12, 8), (12, 4)]),  # concave, collinear vertex
+        shapely.MultiPolygon([shapely.Polygon([(0, 12), (4, 12), (2, 15)]), shapely.Polygon([(5, 12), (9, 12), (7, 15.5)])]),
+        shapely.Polygon([(0.1, 20.3), (7.7, 20.1), (9.9, 27.3), (3.3, 25.9)]),  # edges no float lies on exactly
+    ]
+    table = _polygon_table(polys)
+    rng = np.random.default_rng(0)
+    pts = [rng.uniform(-1, 21, (4000, 2)) * [1, 1.4]]
+    coords = shapely.get_coordinates(np.array(polys, dtype=object))
+    pts.append(coords)  # every vertex
+    pts.append((coords[:-1] + coords[1:]) / 2.0)  # edge midpoints (and some chords)
+    pts.append(np.stack([rng.uniform(-1, 21, len(coords)), coords[:, 1]], axis=1))  # rays through vertices
+    pts.append(coords + rng.normal(0.0, 1e-12, coords.shape))  # within rounding of the vertices
+    x, y = np.concatenate(pts).T.copy()
+    want = np.zeros(len(x), dtype=bool)
+    for p in polys:
+        want |= shapely.contains_xy(p, x, y)
+    sidx = np.zeros(len(x), dtype=np.int64)
+    state = np.empty(len(x), dtype=np.int8)
+    _inside_kernel(sidx, x, y, table[2], table[3], table[1], table[4][1], table[4][0], state)
+    decided = state >= 0
+    np.testing.assert_array_equal(state[decided] == 1, want[decided])
+    assert (~decided).sum() >= len(coords) and decided.mean() > 0.5  # boundary points deferred, the rest decided
+    fast, ref = _both(_inside_any, table, sidx, x, y)
+    np.testing.assert_array_equal(fast, want)
+    np.testing.assert_array_equal(ref, want)
+
+
+def test_route_band_kernel_matches_numpy():
+    """The compiled "within 0.5 m of the route" test, inside, near and outside the scenes' grids."""
+    scenes = make_scenes("navtest", suite_seeds("navtest")[:5])
+    bank = scoring.batch.Batch([scoring.get_cache(s) for s in scenes]).near_route
+    rng = np.random.default_rng(6)
+    rows = np.repeat(np.arange(5), 400)
+    p0 = bank.p0[bank.piece_offset[rows] + rng.integers(0, 50, len(rows))]
+    x = p0[:, 0] + rng.normal(0.0, 0.6, len(rows))
+    y = p0[:, 1] + rng.normal(0.0, 0.6, len(rows))
+    x[:20] = bank.x0[rows[:20]] - 5.0  # outside the grid: the shapely path
+    fast, ref = _both(bank.contains, rows, x, y)
+    np.testing.assert_array_equal(fast, ref)
+    assert ref.any() and not ref.all()

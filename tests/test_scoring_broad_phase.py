@@ -11,10 +11,10 @@ import shapely
 from rtw_drive.scenes.generator import make_scenes, suite_seeds
 from rtw_drive.scoring import get_cache
 from rtw_drive.scoring.api import _track
-from rtw_drive.scoring.batch import DRIVABLE, Batch, agent_window_bounds
+from rtw_drive.scoring.batch import DRIVABLE, DT, Batch, agent_window_bounds
+from rtw_drive.scoring.contacts import CULL_MARGIN, gather_pairs, near_in_windows
 from rtw_drive.scoring.geometry import EGO_RADIUS, ego_box
 from rtw_drive.scoring.metrics import lane_keeping, ttc
-from rtw_drive.scoring.passes import _CULL_MARGIN, DT, _gather_pairs, _near_in_windows
 
 
 @pytest.fixture(scope="module")
@@ -58,8 +58,8 @@ def _cull_candidates(pairs, states, trig) -> np.ndarray:
 def test_window_broad_phase_keeps_every_pair_with_a_cull_candidate(tracked):
     batch, cidx, states = tracked
     centers, _, cos_h, sin_h = ego_box(states)
-    wide = _gather_pairs(batch, cidx, states, centers)  # the whole-horizon broad phase only
-    fine = _gather_pairs(batch, cidx, states, centers, (cos_h, sin_h))
+    wide = gather_pairs(batch, cidx, states, centers)  # the whole-horizon broad phase only
+    fine = gather_pairs(batch, cidx, states, centers, (cos_h, sin_h))
     key = lambda p: p.plan * (batch.n_agents + 1) + p.agent
     kept = np.isin(key(wide), key(fine))
     assert np.isin(key(fine), key(wide)).all()  # a subset of the wide pairs ...
@@ -95,8 +95,8 @@ def test_window_broad_phase_keeps_every_projected_contact_of_random_tracks():
     )
     pi, gid = (g.ravel() for g in np.meshgrid(np.arange(n), np.arange(n_a), indexing="ij"))
     trig = (np.cos(heading), np.sin(heading))
-    kept = _near_in_windows(batch, states, centers, trig, pi, gid).reshape(n, n_a)
-    reach = EGO_RADIUS + radius + _CULL_MARGIN
+    kept = near_in_windows(batch, states, centers, trig, pi, gid).reshape(n, n_a)
+    reach = EGO_RADIUS + radius + CULL_MARGIN
     needed = np.zeros((n, n_a), dtype=bool)
     moving = speed >= ttc.MOVING_SPEED
     for k in ttc.PROJECTION_STEPS:

@@ -154,6 +154,7 @@ class Batch:
         self._near_route: SegmentBank | None = None
         self._lanes: tuple | None = None
         self._red: tuple | None = None
+        self._agent_trig: tuple[np.ndarray, np.ndarray] | None = None
         n_s = len(caches)
         self.masks = MaskBank([c.masks for c in caches])
         self.routes = np.array([c.route for c in caches], dtype=object)
@@ -188,6 +189,14 @@ class Batch:
         self.n_agents = int(counts.sum())
         self.origin = np.array([c.pose[:2] for c in caches]).reshape(n_s, 2)
         self.start_progress = np.array([c.start_progress for c in caches])
+
+    @property
+    def agent_trig(self) -> tuple[np.ndarray, np.ndarray]:
+        """(A, 41) cosine and sine of the agents' headings (computed on first use)."""
+        if self._agent_trig is None:
+            heading = self.xyhv[..., 2]
+            self._agent_trig = (np.ascontiguousarray(np.cos(heading)), np.ascontiguousarray(np.sin(heading)))
+        return self._agent_trig
 
     def agents_of(self, cidx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Every (row, global agent id) of the rows' scenes, in row order then agent order."""

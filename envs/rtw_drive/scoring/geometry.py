@@ -347,6 +347,21 @@ def polygons_mask(polygons: list[shapely.Geometry], bounds: tuple[float, float, 
     return mask
 
 
+def ring_segments(polygons: list[shapely.Geometry]) -> tuple[np.ndarray, np.ndarray]:
+    """Every edge of every ring (shells and holes of all parts) of each polygon: (S, 4) rows x1, y1, x2, y2 in ring
+    order, and (P + 1,) the first row of each polygon (polygon ``p`` owns rows ``start[p]:start[p + 1]``)."""
+    polys = np.asarray(list(polygons), dtype=object)
+    if not len(polys):
+        return np.zeros((0, 4)), np.zeros(1, dtype=np.int64)
+    parts, part_of = shapely.get_parts(polys, return_index=True)
+    rings, ring_of = shapely.get_rings(parts, return_index=True)
+    coords, coord_ring = shapely.get_coordinates(rings, return_index=True)
+    first = np.flatnonzero(coord_ring[1:] == coord_ring[:-1])  # consecutive vertices of one (closed) ring
+    segs = np.ascontiguousarray(np.concatenate([coords[first], coords[first + 1]], axis=1))
+    owner = part_of[ring_of[coord_ring[first]]]
+    return segs, np.searchsorted(owner, np.arange(len(polys) + 1)).astype(np.int64)
+
+
 class SegmentIndex:
     """Exact "within ``radius`` of any of these polylines" queries, culled by a uniform grid of cells.
 
@@ -477,6 +492,16 @@ class SegmentBank:
         """``idx`` (index of the scene's SegmentIndex), x, y of the same shape -> bool of that shape."""
         shape = np.shape(x)
         idx, x, y = np.ravel(idx), np.ravel(np.asarray(x, dtype=np.float64)), np.ravel(np.asarray(y, dtype=np.float64))
+        if kernels.backend() == "numba":
+            state = np.empty(len(x), dtype=np.int8)
+            _segment_kernel(idx.astype(np.int64), x, y, self.x0, self.y0, self.cell, self.nx, self.ny, self.cell_offset,
+                            self.keys, self.lo, self.count, self.ids, self.piece_offset, self.p0, self.p1, self.r2,
+                            state)  # fmt: skip
+            out = state == 1
+            slow = np.flatnonzero(state < 0)
+            if len(slow):
+                out[slow] = self._outside_grid(idx[slow], x[slow], y[slow])
+            return out.reshape(shape)
         ix = np.floor((x - self.x0[idx]) / self.cell[idx]).astype(np.int64)
         iy = np.floor((y - self.y0[idx]) / self.cell[idx]).astype(np.int64)
         in_grid = (ix >= 0) & (ix < self.nx[idx]) & (iy >= 0) & (iy < self.ny[idx])
@@ -495,10 +520,13 @@ class SegmentBank:
             out[q[d2 <= self.r2[idx[q]]]] = True
         slow = np.flatnonzero(~in_grid)
         if len(slow):
-            geoms = np.array([ix.geometry for ix in self.indices], dtype=object)[idx[slow]]
-            radius = np.sqrt(self.r2[idx[slow]])
-            out[slow] = shapely.dwithin(geoms, shapely.points(x[slow], y[slow]), radius)
+            out[slow] = self._outside_grid(idx[slow], x[slow], y[slow])
         return out.reshape(shape)
+
+    def _outside_grid(self, idx: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """The shapely path for points outside their scene's grid (``dwithin`` of the polylines)."""
+        geoms = np.array([ix.geometry for ix in self.indices], dtype=object)[idx]
+        return shapely.dwithin(geoms, shapely.points(x, y), np.sqrt(self.r2[idx]))
 
 
 class MultiMask:
@@ -518,6 +546,14 @@ class MultiMask:
         self.x0, self.y0, self.cell, self.nx, self.ny = first.x0, first.y0, first.cell, first.nx, first.ny
         self.labels = sum(m.labels.astype(np.int16) * 3**j for j, m in enumerate(masks)).astype(np.uint8)
         self.outside_code = sum(MASK_MIXED * 3**j for j in range(len(masks)))
+        self._segments: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+
+    def segments(self, which: int) -> tuple[np.ndarray, np.ndarray]:
+        """:func:`ring_segments` of predicate ``which``'s polygons (built on first use; it must have polygons)."""
+        hit = self._segments.get(which)
+        if hit is None:
+            hit = self._segments[which] = ring_segments(self.polygons[which])
+        return hit
 
     def with_mask(self, which: int, mask: GridMask) -> MultiMask:
         """A copy with predicate ``which`` replaced by ``mask`` (on the same raster); the others are shared."""
@@ -529,6 +565,7 @@ class MultiMask:
         out.__dict__.update(self.__dict__)
         out.exact, out.regions, out.polygons = list(self.exact), list(self.regions), list(self.polygons)
         out.exact[which], out.regions[which], out.polygons[which] = mask._exact, mask.region, mask.polygons
+        out._segments = {k: v for k, v in self._segments.items() if k != which}
         digit = 3**which
         labels = self.labels.astype(np.int16)
         out.labels = (labels - (labels // digit) % 3 * digit + mask.labels.astype(np.int16) * digit).astype(np.uint8)
@@ -575,7 +612,14 @@ class MaskBank:
                 count = np.array([len(p) for p in lists], dtype=np.int64)
                 polys = np.array([g for p in lists for g in p], dtype=object)
                 bounds = shapely.bounds(polys) if len(polys) else np.zeros((0, 4))
-                self._polygon_tables[which] = (polys, bounds, np.concatenate([[0], np.cumsum(count)[:-1]]), count)
+                offset = np.concatenate([[0], np.cumsum(count)[:-1]]).astype(np.int64)
+                # every ring edge, for the compiled point-in-polygon test (kept per scene's MultiMask)
+                per_scene = [m.segments(which) for m in self.masks]
+                n_seg = np.cumsum([0] + [len(sg) for sg, _ in per_scene])
+                segs = np.concatenate([sg for sg, _ in per_scene]) if per_scene else np.zeros((0, 4))
+                firsts = [st[:-1] + o for (_, st), o in zip(per_scene, n_seg[:-1], strict=True)]
+                segments = (np.ascontiguousarray(segs), np.concatenate([*firsts, n_seg[-1:]]).astype(np.int64))
+                self._polygon_tables[which] = (polys, np.ascontiguousarray(bounds), offset, count, segments)
         return self._polygon_tables[which]
 
     def codes(self, idx: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -585,8 +629,7 @@ class MaskBank:
         x = np.asarray(x, dtype=np.float64)
         y = np.asarray(y, dtype=np.float64)
         idx = np.asarray(idx)
-        if (kernels.backend() == "numba" and x.shape == y.shape and x.size and idx.ndim == x.ndim
-                and idx.shape[0] == x.shape[0] and all(d == 1 for d in idx.shape[1:])):  # fmt: skip
+        if kernels.backend() == "numba" and _rows_form(idx, x, y):
             # one scene per leading row (the scorer's case): the compiled lookup, the same arithmetic
             rows = idx.reshape(-1).astype(np.int64)
             out = np.empty(x.shape, dtype=self.labels.dtype)
@@ -608,6 +651,10 @@ class MaskBank:
         y = np.asarray(y, dtype=np.float64)
         shape = np.broadcast_shapes(np.shape(x), np.shape(idx))
         codes = self.codes(idx, x, y) if codes is None else codes
+        if kernels.backend() == "numba" and _rows_form(idx, x, y, codes):
+            table = self._polygon_table(which)
+            if table is not None and table[4] is not None:
+                return _contains_compiled(table, which, idx, x, y, codes)
         lab = code_digit(np.ravel(np.broadcast_to(codes, shape)), which)
         out = lab == MASK_IN
         slow = np.flatnonzero(lab == MASK_MIXED)
@@ -627,10 +674,46 @@ class MaskBank:
         return out.reshape(shape)
 
 
+def _rows_form(idx: np.ndarray, x: np.ndarray, *like: np.ndarray) -> bool:
+    """Whether the points are (R, ...) with one scene per leading row (``idx`` (R, 1, ...)): the compiled paths'
+    layout, the scorer's case."""
+    idx = np.asarray(idx)
+    return bool(x.size and all(a.shape == x.shape for a in like) and idx.ndim == x.ndim and idx.shape[0] == x.shape[0]
+                and all(d == 1 for d in idx.shape[1:]))  # fmt: skip
+
+
+def _contains_compiled(table: tuple, which: int, idx: np.ndarray, x: np.ndarray, y: np.ndarray, codes: np.ndarray):
+    """:meth:`MaskBank.contains` in one compiled pass (digit lookup, then the crossing test of the mixed cells'
+    points); shapely answers only the points within rounding of a boundary."""
+    rows = np.asarray(idx).reshape(-1).astype(np.int64)
+    n = len(rows)
+    state = np.empty(x.shape, dtype=np.int8)
+    _contains_kernel(rows, np.ascontiguousarray(x).reshape(n, -1), np.ascontiguousarray(y).reshape(n, -1),
+                     np.ascontiguousarray(codes).reshape(n, -1), _DIGITS[which], table[2], table[3], table[1],
+                     table[4][1], table[4][0], state.reshape(n, -1))  # fmt: skip
+    out = state == 1
+    left = np.flatnonzero(state < 0)
+    if len(left):
+        flat = out.reshape(-1)
+        sidx = np.repeat(rows, x.size // max(n, 1))[left]
+        flat[left] = _inside_any((*table[:4], None), sidx, x.reshape(-1)[left], y.reshape(-1)[left])
+    return out
+
+
 def _inside_any(table: tuple, sidx: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
     """Whether each point is strictly inside at least one polygon of its scene (``table`` from
     :meth:`MaskBank._polygon_table`): the polygons whose bounds hold the point, tested in one vectorised call."""
-    polys, bounds, offset, count = table
+    polys, bounds, offset, count, segments = table
+    if segments is not None and kernels.backend() == "numba":
+        # the compiled crossing test; it leaves to shapely only the points it cannot decide exactly (on or within
+        # rounding of a polygon's boundary)
+        state = np.empty(len(sidx), dtype=np.int8)
+        _inside_kernel(sidx.astype(np.int64), x, y, offset, count, bounds, segments[1], segments[0], state)
+        out = state == 1
+        left = np.flatnonzero(state < 0)
+        if len(left):
+            out[left] = _inside_any((*table[:4], None), sidx[left], x[left], y[left])
+        return out
     cnt = count[sidx]
     q = np.repeat(np.arange(len(sidx)), cnt)
     pid = offset[sidx][q] + np.arange(len(q)) - np.repeat(np.cumsum(cnt) - cnt, cnt)
@@ -665,3 +748,107 @@ def _codes_kernel(rows, x, y, x0, y0, inv, nx, ny, offset, labels, outside, out)
                 out[r, k] = labels[soff + int(fy) * snx + int(fx)]
             else:
                 out[r, k] = outside
+
+
+#: Relative error bound of the float64 orientation determinant (GEOS's and Shewchuk's filters use 1e-15 and
+#: 3.3e-16): a determinant this close to 0 has no sure sign.
+_ORIENTATION_EPS = 1e-15
+
+
+@kernels.jit
+def _crossing_parity(px, py, segs, lo, hi):  # pragma: no cover - compiled
+    """1 if (px, py) is strictly inside the polygon whose ring edges are ``segs[lo:hi]``, 0 if strictly outside,
+    -1 if it lies on the boundary or within rounding of it (the caller asks shapely). A ray towards +x crosses the
+    upward-half-open edges, as GEOS's ``RayCrossingCounter`` counts them; each orientation is used only where its
+    float64 sign is certain, so every answer given is exact."""
+    crossings = 0
+    for e in range(lo, hi):
+        x1, y1, x2, y2 = segs[e, 0], segs[e, 1], segs[e, 2], segs[e, 3]
+        if x1 < px and x2 < px:
+            continue
+        if px == x2 and py == y2:
+            return -1
+        if y1 == py and y2 == py:
+            if min(x1, x2) <= px <= max(x1, x2):
+                return -1
+            continue
+        if (y1 > py and y2 <= py) or (y2 > py and y1 <= py):
+            left = (x1 - px) * (y2 - py)
+            right = (y1 - py) * (x2 - px)
+            det = left - right
+            if abs(det) <= _ORIENTATION_EPS * (abs(left) + abs(right)):
+                return -1
+            if (det > 0.0) == (y2 > y1):
+                crossings += 1
+    return crossings & 1
+
+
+@kernels.jit
+def _inside_kernel(sidx, x, y, offset, count, bounds, seg_start, segs, out):  # pragma: no cover - compiled
+    """:func:`_inside_any` point by point: 1 strictly inside one of its scene's polygons, 0 inside none, -1 where a
+    polygon could not decide and none decided inside."""
+    for q in range(len(x)):
+        out[q] = _inside_point(x[q], y[q], sidx[q], offset, count, bounds, seg_start, segs)
+
+
+@kernels.jit
+def _inside_point(px, py, s, offset, count, bounds, seg_start, segs):  # pragma: no cover - compiled
+    """One point of :func:`_inside_kernel`."""
+    res = 0
+    for pid in range(offset[s], offset[s] + count[s]):
+        if not (bounds[pid, 0] <= px <= bounds[pid, 2] and bounds[pid, 1] <= py <= bounds[pid, 3]):
+            continue
+        r = _crossing_parity(px, py, segs, seg_start[pid], seg_start[pid + 1])
+        if r == 1:
+            return 1
+        if r < 0:
+            res = -1
+    return res
+
+
+@kernels.jit
+def _contains_kernel(rows, x, y, codes, digit, offset, count, bounds, seg_start, segs, out):  # pragma: no cover
+    """:func:`_contains_compiled` for (R, K) points, row r in scene ``rows[r]``: 1 inside, 0 outside, -1 undecided."""
+    for r in range(x.shape[0]):
+        s = rows[r]
+        for k in range(x.shape[1]):
+            lab = digit[codes[r, k]]
+            if lab == MASK_IN:
+                out[r, k] = 1
+            elif lab == MASK_OUT:
+                out[r, k] = 0
+            else:
+                out[r, k] = _inside_point(x[r, k], y[r, k], s, offset, count, bounds, seg_start, segs)
+
+
+@kernels.jit
+def _segment_kernel(idx, x, y, x0, y0, cell, nx, ny, cell_offset, keys, lo, count, ids, piece_offset, p0, p1, r2,
+                    out):  # pragma: no cover - compiled  # fmt: skip
+    """:meth:`SegmentBank.contains` point by point, the same arithmetic (:func:`_point_segment_dist2`'s): 1 within
+    the radius of a listed piece, 0 not, -1 outside the scene's grid (the caller asks shapely)."""
+    n_keys = len(keys)
+    for q in range(len(x)):
+        s = idx[q]
+        fx = np.floor((x[q] - x0[s]) / cell[s])
+        fy = np.floor((y[q] - y0[s]) / cell[s])
+        if not (fx >= 0 and fx < nx[s] and fy >= 0 and fy < ny[s]):
+            out[q] = -1
+            continue
+        c = cell_offset[s] + int(fy) * nx[s] + int(fx)
+        pos = np.searchsorted(keys, c)
+        out[q] = 0
+        if pos >= n_keys or keys[pos] != c:
+            continue
+        px, py = x[q], y[q]
+        for m in range(count[pos]):
+            piece = ids[lo[pos] + m] + piece_offset[s]
+            ax, ay = p0[piece, 0], p0[piece, 1]
+            abx, aby = p1[piece, 0] - ax, p1[piece, 1] - ay
+            apx, apy = px - ax, py - ay
+            den = abx * abx + aby * aby
+            t = (apx * abx + apy * aby) / (den if den > 0 else 1.0)
+            t = min(max(t, 0.0), 1.0)
+            dx, dy = apx - t * abx, apy - t * aby
+            if dx * dx + dy * dy <= r2[s]:
+                out[q] = 1
+                break

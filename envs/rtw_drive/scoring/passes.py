@@ -25,19 +25,9 @@ from rtw_drive.scenes.scene import N_PLAN, N_STATES, PLAN_STEP
 from rtw_drive.scenes.vehicle import EGO_FRONT
 from rtw_drive.scoring.aggregation import CONVENTIONS
 from rtw_drive.scoring.arc_length import locate_on_line
-from rtw_drive.scoring.batch import (
-    DRIVABLE,
-    DT,
-    INTERSECTION,
-    NEAR_ROUTE,
-    ON_ROUTE,
-    PAIR_WINDOW_STARTS,
-    PAIR_WINDOW_WIDTH,
-    Batch,
-    to_world,
-)
+from rtw_drive.scoring.batch import DRIVABLE, INTERSECTION, NEAR_ROUTE, ON_ROUTE, Batch, to_world
+from rtw_drive.scoring.contacts import Hits, find_hits, waypoint_overlaps
 from rtw_drive.scoring.geometry import (
-    EGO_HALF_LENGTH,
     EGO_HALF_WIDTH,
     EGO_RADIUS,
     MASK_IN,
@@ -78,134 +68,13 @@ class _Geo:
     in_inter: np.ndarray  # (N, T) box centre strictly inside an intersection polygon
 
 
-def _agent_pairs(batch: Batch, cidx: np.ndarray, centers: np.ndarray, speeds: np.ndarray, lookahead: float):
-    """(plan, agent) pairs whose swept bounds come close enough to matter (broad phase): plan rows and global agent
-    ids, in plan order then agent order."""
-    reach = EGO_RADIUS + np.abs(speeds).max(axis=1) * lookahead
-    # per coordinate: a reduction over the middle axis of (N, T, 2) runs several times slower
-    cx, cy = centers[..., 0], centers[..., 1]
-    lo = np.stack([cx.min(axis=1), cy.min(axis=1)], axis=-1) - reach[:, None]
-    hi = np.stack([cx.max(axis=1), cy.max(axis=1)], axis=-1) + reach[:, None]
-    pi, gid = batch.agents_of(cidx)
-    b = batch.bounds[gid]  # (P, 4)
-    r = batch.radius[gid]
-    lo, hi = lo[pi], hi[pi]
-    near = (lo[:, 0] <= b[:, 2] + r) & (hi[:, 0] >= b[:, 0] - r)
-    near &= (lo[:, 1] <= b[:, 3] + r) & (hi[:, 1] >= b[:, 1] - r)
-    return pi[near], gid[near]
-
-
-@dataclass
-class _Pairs:
-    """(plan, agent) pairs that survived the broad phase, with their per-step centres gathered."""
-
-    plan: np.ndarray  # (P,)
-    scene: np.ndarray  # (P,) index into the batch
-    agent: np.ndarray  # (P,) global agent id in the batch's flat agent table
-    ex: np.ndarray  # (P, T) ego box centre, float32, relative to the scene's ego pose
-    ey: np.ndarray
-    ax: np.ndarray  # (P, T) agent centre, same frame
-    ay: np.ndarray
-    valid: np.ndarray  # (P, T)
-    reach2: np.ndarray  # (P, 1) squared sum of circumradii (plus a margin)
-    d2: np.ndarray  # (P, T) squared centre distance at the same step
-
-
-def _near_in_windows(batch: Batch, states: np.ndarray, centers: np.ndarray, trig: tuple[np.ndarray, np.ndarray],
-                     pi: np.ndarray, gid: np.ndarray) -> np.ndarray:  # fmt: skip
-    """Which (plan, agent) pairs come close in some time window of :data:`~rtw_drive.scoring.batch.PAIR_WINDOW_STARTS`:
-    the box of the plan's centres in the window and of their TTC projections (0 ... 0.9 s ahead along the heading)
-    against the box of the agent's centres from the window's first step to 9 steps past its last, with the sum of
-    the radii and more than the float32 culls' margin. A pair that fails it has no candidate in NC's or TTC's culls."""
-    if not len(pi):
-        return np.zeros(0, dtype=bool)
-    cos_h, sin_h = trig
-    speed = np.abs(states[..., SPEED])
-    reach = np.where(speed >= ttc.MOVING_SPEED, speed, 0.0) * (DT * max(ttc.PROJECTION_STEPS))
-    near = None
-    for axis, (trig_a, lo_b, hi_b) in enumerate(((cos_h, 0, 2), (sin_h, 1, 3))):
-        ahead = reach * trig_a
-        c = centers[..., axis]
-        lo = _window_reduce(np.minimum, c + np.minimum(ahead, 0.0))[pi]  # (P, W)
-        hi = _window_reduce(np.maximum, c + np.maximum(ahead, 0.0))[pi]
-        r = (batch.radius[gid] + (EGO_RADIUS + _CULL_MARGIN + _WINDOW_SLACK))[:, None]
-        lo -= r
-        hi += r
-        ok = (lo <= batch.window_bounds[hi_b][gid]) & (hi >= batch.window_bounds[lo_b][gid])
-        near = ok if near is None else near & ok
-    return near.any(axis=1)
-
-
-def _window_reduce(fn: np.ufunc, a: np.ndarray) -> np.ndarray:
-    """``fn`` (minimum or maximum) of (N, T) values over each window of
-    :data:`~rtw_drive.scoring.batch.PAIR_WINDOW_STARTS` (equal widths, the last window to the end): (N, W), as
-    strided pairwise operations (faster than ``reduceat`` or a reduction over a short axis)."""
-    width, n_w = PAIR_WINDOW_WIDTH, len(PAIR_WINDOW_STARTS)
-    stop = width * n_w
-    out = fn(a[:, 0:stop:width], a[:, 1:stop:width])
-    for j in range(2, width):
-        fn(out, a[:, j:stop:width], out=out)
-    for t in range(stop, a.shape[1]):
-        fn(out[:, -1], a[:, t], out=out[:, -1])
-    return out
-
-
-#: Added to the culls' margin in the window test: far more than the float32 rounding of the culls' distances.
-_WINDOW_SLACK = 0.01
-
-
-def _gather_pairs(batch: Batch, cidx: np.ndarray, states: np.ndarray, centers: np.ndarray,
-                  trig: tuple[np.ndarray, np.ndarray] | None = None) -> _Pairs:  # fmt: skip
-    horizon = max(ttc.PROJECTION_STEPS) * DT
-    pi, gid = _agent_pairs(batch, cidx, centers, states[..., SPEED], horizon)
-    if trig is not None:  # the finer broad phase, per time window
-        keep = _near_in_windows(batch, states, centers, trig, pi, gid)
-        pi, gid = pi[keep], gid[keep]
-    sc = cidx[pi]
-    rel = (centers - batch.origin[cidx][:, None, :]).astype(np.float32)
-    ex, ey = rel[pi, :, 0], rel[pi, :, 1]
-    ax, ay = batch.ax[gid], batch.ay[gid]
-    dx, dy = ex - ax, ey - ay
-    return _Pairs(
-        plan=pi,
-        scene=sc,
-        agent=gid,
-        ex=ex,
-        ey=ey,
-        ax=ax,
-        ay=ay,
-        valid=batch.valid[gid],
-        # the float32 culls keep a 5 cm margin; every candidate is then tested exactly in float64
-        reach2=((EGO_RADIUS + batch.radius[gid] + _CULL_MARGIN) ** 2).astype(np.float32)[:, None],
-        d2=dx * dx + dy * dy,
-    )
-
-
-_CULL_MARGIN = 0.05
-
-
-def _overlaps(batch: Batch, pairs: _Pairs, states: np.ndarray, centers: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(pair, step) of every overlap of the ego footprint and an agent box at the same step (touching included):
-    NC's contacts, and TTC's hits of the 0 s projection."""
-    if not len(pairs.plan):
-        return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
-    p, t = np.nonzero(pairs.valid & (pairs.d2 <= pairs.reach2))
-    i, a = pairs.plan[p], pairs.agent[p]
-    st, g, c = states[i, t], batch.xyhv[a, t], centers[i, t]
-    hit = obb_intersect(c[:, 0], c[:, 1], st[:, 2], EGO_HALF_LENGTH, EGO_HALF_WIDTH, g[:, 0], g[:, 1], g[:, 2],
-                        batch.hl[a], batch.hw[a])  # fmt: skip
-    return p[hit], t[hit]
-
-
-def _contacts(
-    batch: Batch, pairs: _Pairs, states: np.ndarray, geo: _Geo, overlaps: tuple[np.ndarray, np.ndarray]
-) -> tuple[np.ndarray, np.ndarray]:
+def _contacts(batch: Batch, cidx: np.ndarray, hits: Hits, states: np.ndarray, geo: _Geo) -> tuple[np.ndarray, np.ndarray]:
     """NC per plan: (PDMS: every agent, EPDMS: without the agents touching the ego at t = 0)."""
     n = states.shape[0]
-    p, t = overlaps
-    if not len(p):
+    i, a, t = hits.plan, hits.agent, hits.step
+    if not len(i):
         return np.ones(n), np.ones(n)
-    i, s_, a = pairs.plan[p], pairs.scene[p], pairs.agent[p]
+    s_ = cidx[i]
     st, g = states[i, t], batch.xyhv[a, t]
     hl, hw = batch.hl[a], batch.hw[a]
     ch, sh = np.cos(st[:, 2]), np.sin(st[:, 2])
@@ -225,60 +94,20 @@ def _contacts(
     return nc, collision.no_at_fault_collision(n, i[keep_e], values[keep_e])
 
 
-def _ttc(
-    batch: Batch,
-    pairs: _Pairs,
-    cidx: np.ndarray,
-    states: np.ndarray,
-    centers: np.ndarray,
-    geo: _Geo,
-    overlaps: tuple[np.ndarray, np.ndarray],
-    trig: tuple[np.ndarray, np.ndarray] | None = None,
-) -> tuple[np.ndarray, np.ndarray]:
+def _ttc(batch: Batch, cidx: np.ndarray, hits: Hits, states: np.ndarray, geo: _Geo) -> tuple[np.ndarray, np.ndarray]:
     """TTC per plan: (PDMS: steps 0 ... 4.0 s, every agent; EPDMS: steps 0 ... 3.1 s, without the agents touching
-    the ego at t = 0); ``trig``: the (N, T) cosine and sine of the headings, if already computed."""
+    the ego at t = 0). The 0 s projection's hits are NC's overlaps at the steps where the ego moves."""
     n = states.shape[0]
-    if not len(pairs.plan):
+    moving = np.abs(states[hits.plan, hits.step, SPEED]) >= ttc.MOVING_SPEED
+    i = np.concatenate([hits.plan[moving], hits.ttc_plan])
+    if not len(i):
         return np.ones(n), np.ones(n)
-    rows_i, rows_t, rows_rel, rows_a, rows_order = [], [], [], [], []
-    # per (pair, step): the ego centre moved k steps along its heading at |speed|, against the agent k steps
-    # later (shifted views of the gathered (P, T) arrays; only close candidates are gathered)
-    speed = np.abs(states[..., SPEED])
-    vel = np.where(speed >= ttc.MOVING_SPEED, speed, np.nan) * DT  # NaN: not moving, never close
-    cos_h, sin_h = (np.cos(states[..., HEADING]), np.sin(states[..., HEADING])) if trig is None else trig
-    vx64, vy64 = vel * cos_h, vel * sin_h
-    vx, vy = vx64.astype(np.float32)[pairs.plan], vy64.astype(np.float32)[pairs.plan]
-    for j, k in enumerate(ttc.PROJECTION_STEPS):
-        if k == 0:  # the unmoved footprint: NC's overlaps, at the steps where the ego moves
-            p, t = overlaps
-            keep = np.isfinite(vel[pairs.plan[p], t])
-            p, t = p[keep], t[keep]
-            g, st = batch.xyhv[pairs.agent[p], t], states[pairs.plan[p], t]
-        else:
-            tt = N_STATES - k
-            dx = pairs.ex[:, :tt] + k * vx[:, :tt] - pairs.ax[:, k:]
-            dy = pairs.ey[:, :tt] + k * vy[:, :tt] - pairs.ay[:, k:]
-            p, t = np.nonzero((dx * dx + dy * dy <= pairs.reach2) & pairs.valid[:, k:])
-            a = pairs.agent[p]
-            g = batch.xyhv[a, t + k]
-            i_ = pairs.plan[p]
-            st = states[i_, t]
-            cx = centers[i_, t, 0] + k * vx64[i_, t]
-            cy = centers[i_, t, 1] + k * vy64[i_, t]
-            hit = obb_intersect(cx, cy, st[:, HEADING], EGO_HALF_LENGTH, EGO_HALF_WIDTH, g[:, 0], g[:, 1], g[:, 2],
-                                batch.hl[a], batch.hw[a])  # fmt: skip
-            p, t, g, st = p[hit], t[hit], g[hit], st[hit]
-        if not len(p):
-            continue
-        rows_i.append(pairs.plan[p])
-        rows_t.append(t)
-        rows_rel.append(relative_angle(st[:, 0], st[:, 1], st[:, 2], g[:, 0], g[:, 1]))
-        rows_a.append(pairs.agent[p])
-        rows_order.append(t * len(ttc.PROJECTION_STEPS) + j)
-    if not rows_i:
-        return np.ones(n), np.ones(n)
-    i, t, rel = np.concatenate(rows_i), np.concatenate(rows_t), np.concatenate(rows_rel)
-    a, order = np.concatenate(rows_a), np.concatenate(rows_order)
+    t = np.concatenate([hits.step[moving], hits.ttc_step])
+    a = np.concatenate([hits.agent[moving], hits.ttc_agent])
+    j = np.concatenate([np.zeros(int(moving.sum()), dtype=np.int64), hits.ttc_projection])
+    k = np.asarray(ttc.PROJECTION_STEPS)[j]
+    st, g = states[i, t], batch.xyhv[a, t + k]
+    rel = relative_angle(st[:, 0], st[:, 1], st[:, 2], g[:, 0], g[:, 1])
     cat = ttc.classify_ttc_hits(rel)
     violation = cat == ttc.VIOLATION
     need = cat == ttc.NEEDS_FLAG
@@ -286,15 +115,17 @@ def _ttc(
     lazy = need & ~flag
     if lazy.any():
         # rear axle strictly inside an intersection polygon (lane connectors do not count), or several lanes
-        st = states[i[lazy], t[lazy]]
+        st = st[lazy]
         sc = cidx[i[lazy]]
         f = batch.masks.contains(sc, st[:, 0], st[:, 1], which=INTERSECTION)
         if not f.all():
             f[~f] = batch.multi_lane(sc[~f], st[~f])
         flag[lazy] = f
     violation |= need & flag
-    # as NAVSIM: an agent whose projected contact was harmless is ignored from then on (per plan and agent, so
-    # dropping the agents touching the ego at t = 0 and the steps after 3.1 s changes nothing for the rest)
+    # as NAVSIM: an agent whose projected contact was harmless is ignored from then on (steps in time order, then
+    # the projections; per plan and agent, so dropping the agents touching the ego at t = 0 and the steps after
+    # 3.1 s changes nothing for the rest)
+    order = t * len(ttc.PROJECTION_STEPS) + j
     keep = collision.before_first_clear(i * (batch.n_agents + 1) + a, order, ~violation)
     keep_e = keep & (t <= ttc.EPDMS_LAST_STEP) & ~batch.contact_t0[a]
     return ttc.time_to_collision(n, i[keep], violation[keep]), ttc.time_to_collision(n, i[keep_e], violation[keep_e])
@@ -330,10 +161,9 @@ def score_batch(batch: Batch, cidx: np.ndarray, states: np.ndarray) -> dict[str,
     codes = batch.masks.codes(cidx[:, None], centers[..., 0], centers[..., 1])
     in_inter = batch.masks.contains(cidx[:, None], centers[..., 0], centers[..., 1], which=INTERSECTION, codes=codes)
     geo = _Geo(off_road=drivable.off_drivable_steps(inside), in_inter=in_inter)
-    pairs = _gather_pairs(batch, cidx, states, centers, (cos_h, sin_h))
+    hits = find_hits(batch, cidx, states, centers, (cos_h, sin_h))
     out = {"dac": drivable.drivable_area_compliance(geo.off_road)}
-    overlaps = _overlaps(batch, pairs, states, centers)
-    out["nc"], out["nc_epdms"] = _contacts(batch, pairs, states, geo, overlaps)
+    out["nc"], out["nc_epdms"] = _contacts(batch, cidx, hits, states, geo)
     on_route = batch.masks.contains(cidx[:, None], centers[..., 0], centers[..., 1], which=ON_ROUTE, codes=codes)
     steps = direction.step_lengths(centers)
     out["ddc"] = direction.driving_direction_compliance(
@@ -343,7 +173,7 @@ def score_batch(batch: Batch, cidx: np.ndarray, states: np.ndarray) -> dict[str,
     out["tlc"] = traffic_light.traffic_light_compliance(_red_light(batch, cidx, states, centers))
     end = locate_on_line(batch.routes[cidx], centers[:, -1])
     out["progress"] = np.maximum(end - batch.start_progress[cidx], 0.0)
-    out["ttc"], out["ttc_epdms"] = _ttc(batch, pairs, cidx, states, centers, geo, overlaps, (cos_h, sin_h))
+    out["ttc"], out["ttc_epdms"] = _ttc(batch, cidx, hits, states, geo)
     out["lk"] = _lane_keeping(batch, cidx, centers, codes, geo)
     out["comfort"], out["comfort_v2"] = _comfort(states)
     return out
@@ -428,28 +258,9 @@ def score_tracked(cache: SceneCache, states: np.ndarray, history: bool = True) -
 
 def open_loop_collisions(batch: Batch, cidx: np.ndarray, plans_ego: np.ndarray, poses: np.ndarray) -> np.ndarray:
     """(N, 8) raw-plan footprint overlaps an agent box at the waypoint time (plans in their ego frames)."""
-    n = len(plans_ego)
-    out = np.zeros((n, N_PLAN), dtype=bool)
-    if n == 0:
-        return out
     steps = np.arange(1, N_PLAN + 1) * PLAN_STEP
     world = to_world(poses[:, None, :], plans_ego)
-    c = ego_box_centers(world)  # (N, 8, 2)
-    pi, gid = _agent_pairs(batch, cidx, c, np.zeros((n, 1)), 0.0)
-    if not len(pi):
-        return out
-    ag = batch.xyhv[gid[:, None], steps]  # (P, 8, 4), only the waypoint steps gathered
-    reach = EGO_RADIUS + batch.radius[gid][:, None]
-    cp = c[pi]
-    close = batch.valid[gid[:, None], steps] & ((cp[..., 0] - ag[..., 0]) ** 2 + (cp[..., 1] - ag[..., 1]) ** 2 <= reach**2)
-    p, k = np.nonzero(close)
-    if not len(p):
-        return out
-    g = ag[p, k]
-    hit = obb_intersect(cp[p, k, 0], cp[p, k, 1], world[pi[p], k, 2], EGO_HALF_LENGTH, EGO_HALF_WIDTH, g[:, 0], g[:, 1],
-                        g[:, 2], batch.hl[gid[p]], batch.hw[gid[p]])  # fmt: skip
-    out[pi[p[hit]], k[hit]] = True
-    return out
+    return waypoint_overlaps(batch, cidx, ego_box_centers(world), world[..., 2], steps)
 
 
 def extended_comfort_pass(
