@@ -174,3 +174,18 @@ def test_route_band_kernel_matches_numpy():
     fast, ref = _both(bank.contains, rows, x, y)
     np.testing.assert_array_equal(fast, ref)
     assert ref.any() and not ref.all()
+
+
+def test_lane_keeping_kernel_matches_numpy():
+    from rtw_drive.scoring.batch import INTERSECTION
+    from rtw_drive.scoring.geometry import ego_box
+    from rtw_drive.scoring.passes import _Geo, _lane_keeping
+
+    batch, cidx, states, _, _ = _wild_tracked(seed=7)
+    centers = ego_box(states)[0]
+    codes = batch.masks.codes(cidx[:, None], centers[..., 0], centers[..., 1])
+    inter = batch.masks.contains(cidx[:, None], centers[..., 0], centers[..., 1], which=INTERSECTION, codes=codes)
+    geo = _Geo(off_road=np.zeros_like(inter), in_inter=inter)
+    fast, ref = _both(_lane_keeping, batch, cidx, centers, codes, geo)
+    np.testing.assert_array_equal(fast, ref)
+    assert 0.05 < (ref == 0.0).mean() < 0.95

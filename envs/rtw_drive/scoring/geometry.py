@@ -494,9 +494,7 @@ class SegmentBank:
         idx, x, y = np.ravel(idx), np.ravel(np.asarray(x, dtype=np.float64)), np.ravel(np.asarray(y, dtype=np.float64))
         if kernels.backend() == "numba":
             state = np.empty(len(x), dtype=np.int8)
-            _segment_kernel(idx.astype(np.int64), x, y, self.x0, self.y0, self.cell, self.nx, self.ny, self.cell_offset,
-                            self.keys, self.lo, self.count, self.ids, self.piece_offset, self.p0, self.p1, self.r2,
-                            state)  # fmt: skip
+            _segment_kernel(idx.astype(np.int64), x, y, self.tables(), state)
             out = state == 1
             slow = np.flatnonzero(state < 0)
             if len(slow):
@@ -522,6 +520,11 @@ class SegmentBank:
         if len(slow):
             out[slow] = self._outside_grid(idx[slow], x[slow], y[slow])
         return out.reshape(shape)
+
+    def tables(self) -> tuple:
+        """The arrays the compiled test reads (:func:`segment_point`), in its order."""
+        return (self.x0, self.y0, self.cell, self.nx, self.ny, self.cell_offset, self.keys, self.lo, self.count, self.ids,
+                self.piece_offset, self.p0, self.p1, self.r2)  # fmt: skip
 
     def _outside_grid(self, idx: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         """The shapely path for points outside their scene's grid (``dwithin`` of the polylines)."""
@@ -574,13 +577,13 @@ class MultiMask:
 
 #: Base-3 digit ``which`` of every uint8 code, as a lookup table per digit (one gather instead of two integer
 #: divisions per point).
-_DIGITS = (np.arange(256)[None, :] // 3 ** np.arange(5)[:, None] % 3).astype(np.uint8)
+CODE_DIGITS = (np.arange(256)[None, :] // 3 ** np.arange(5)[:, None] % 3).astype(np.uint8)
 
 
 def code_digit(codes: np.ndarray, which: int) -> np.ndarray:
     """Label (:data:`MASK_OUT`, :data:`MASK_IN` or :data:`MASK_MIXED`) of mask ``which`` in :class:`MultiMask`
     codes: ``(codes // 3**which) % 3``."""
-    return _DIGITS[which][codes]
+    return CODE_DIGITS[which][codes]
 
 
 class MaskBank:
@@ -689,7 +692,7 @@ def _contains_compiled(table: tuple, which: int, idx: np.ndarray, x: np.ndarray,
     n = len(rows)
     state = np.empty(x.shape, dtype=np.int8)
     _contains_kernel(rows, np.ascontiguousarray(x).reshape(n, -1), np.ascontiguousarray(y).reshape(n, -1),
-                     np.ascontiguousarray(codes).reshape(n, -1), _DIGITS[which], table[2], table[3], table[1],
+                     np.ascontiguousarray(codes).reshape(n, -1), CODE_DIGITS[which], table[2], table[3], table[1],
                      table[4][1], table[4][0], state.reshape(n, -1))  # fmt: skip
     out = state == 1
     left = np.flatnonzero(state < 0)
@@ -822,33 +825,35 @@ def _contains_kernel(rows, x, y, codes, digit, offset, count, bounds, seg_start,
 
 
 @kernels.jit
-def _segment_kernel(idx, x, y, x0, y0, cell, nx, ny, cell_offset, keys, lo, count, ids, piece_offset, p0, p1, r2,
-                    out):  # pragma: no cover - compiled  # fmt: skip
-    """:meth:`SegmentBank.contains` point by point, the same arithmetic (:func:`_point_segment_dist2`'s): 1 within
-    the radius of a listed piece, 0 not, -1 outside the scene's grid (the caller asks shapely)."""
-    n_keys = len(keys)
+def _segment_kernel(idx, x, y, tables, out):  # pragma: no cover - compiled
+    """:meth:`SegmentBank.contains` point by point (:func:`segment_point`)."""
     for q in range(len(x)):
-        s = idx[q]
-        fx = np.floor((x[q] - x0[s]) / cell[s])
-        fy = np.floor((y[q] - y0[s]) / cell[s])
-        if not (fx >= 0 and fx < nx[s] and fy >= 0 and fy < ny[s]):
-            out[q] = -1
-            continue
-        c = cell_offset[s] + int(fy) * nx[s] + int(fx)
-        pos = np.searchsorted(keys, c)
-        out[q] = 0
-        if pos >= n_keys or keys[pos] != c:
-            continue
-        px, py = x[q], y[q]
-        for m in range(count[pos]):
-            piece = ids[lo[pos] + m] + piece_offset[s]
-            ax, ay = p0[piece, 0], p0[piece, 1]
-            abx, aby = p1[piece, 0] - ax, p1[piece, 1] - ay
-            apx, apy = px - ax, py - ay
-            den = abx * abx + aby * aby
-            t = (apx * abx + apy * aby) / (den if den > 0 else 1.0)
-            t = min(max(t, 0.0), 1.0)
-            dx, dy = apx - t * abx, apy - t * aby
-            if dx * dx + dy * dy <= r2[s]:
-                out[q] = 1
-                break
+        out[q] = segment_point(idx[q], x[q], y[q], tables)
+
+
+@kernels.jit
+def segment_point(s, px, py, tables):  # pragma: no cover - compiled
+    """One point of :meth:`SegmentBank.contains` in scene ``s`` (``tables``: :meth:`SegmentBank.tables`), the same
+    arithmetic (:func:`_point_segment_dist2`'s): 1 within the radius of a listed piece, 0 not, -1 outside the scene's
+    grid (the caller asks shapely)."""
+    x0, y0, cell, nx, ny, cell_offset, keys, lo, count, ids, piece_offset, p0, p1, r2 = tables
+    fx = np.floor((px - x0[s]) / cell[s])
+    fy = np.floor((py - y0[s]) / cell[s])
+    if not (fx >= 0 and fx < nx[s] and fy >= 0 and fy < ny[s]):
+        return -1
+    c = cell_offset[s] + int(fy) * nx[s] + int(fx)
+    pos = np.searchsorted(keys, c)
+    if pos >= len(keys) or keys[pos] != c:
+        return 0
+    for m in range(count[pos]):
+        piece = ids[lo[pos] + m] + piece_offset[s]
+        ax, ay = p0[piece, 0], p0[piece, 1]
+        abx, aby = p1[piece, 0] - ax, p1[piece, 1] - ay
+        apx, apy = px - ax, py - ay
+        den = abx * abx + aby * aby
+        t = (apx * abx + apy * aby) / (den if den > 0 else 1.0)
+        t = min(max(t, 0.0), 1.0)
+        dx, dy = apx - t * abx, apy - t * aby
+        if dx * dx + dy * dy <= r2[s]:
+            return 1
+    return 0

@@ -23,11 +23,13 @@ import shapely
 
 from rtw_drive.scenes.scene import N_PLAN, N_STATES, PLAN_STEP
 from rtw_drive.scenes.vehicle import EGO_FRONT
+from rtw_drive.scoring import kernels
 from rtw_drive.scoring.aggregation import CONVENTIONS
 from rtw_drive.scoring.arc_length import locate_on_line
 from rtw_drive.scoring.batch import DRIVABLE, INTERSECTION, NEAR_ROUTE, ON_ROUTE, Batch, to_world
 from rtw_drive.scoring.contacts import Hits, find_hits, waypoint_overlaps
 from rtw_drive.scoring.geometry import (
+    CODE_DIGITS,
     EGO_HALF_WIDTH,
     EGO_RADIUS,
     MASK_IN,
@@ -38,6 +40,7 @@ from rtw_drive.scoring.geometry import (
     ego_corners,
     obb_intersect,
     relative_angle,
+    segment_point,
 )
 from rtw_drive.scoring.metrics import (
     collision,
@@ -180,16 +183,32 @@ def score_batch(batch: Batch, cidx: np.ndarray, states: np.ndarray) -> dict[str,
 
 
 #: Steps at which LK first tests every plan exactly (any 20 consecutive steps hold two of them).
-_LK_PROBES = np.arange(0, N_STATES, 10)
+_LK_PROBE_STEP = 10
+_LK_PROBES = np.arange(0, N_STATES, _LK_PROBE_STEP)
 
 
 def _lane_keeping(batch: Batch, cidx: np.ndarray, centers: np.ndarray, codes: np.ndarray, geo: _Geo) -> np.ndarray:
     """LK per plan. The raster codes answer the centres far from the route centreline; the 1 m band around it is
-    all boundary cells, whose centres take the exact segment test. A plan whose centre is near the line and
-    outside intersections at every 10th step cannot stay far for 20 counted steps (LK = 1) and is not tested
-    further. For the others LK is bounded first with the untested steps counted as far (LK = 1 means 1 for
-    sure) and as near (LK = 0 means 0 for sure, LK being monotone in the far steps); only the plans the two
-    bounds leave open are tested at every step."""
+    all boundary cells, whose centres take the exact segment test. Compiled: plan by plan, step by step
+    (:func:`_lane_keeping_kernel`); numpy: :func:`_lane_keeping_numpy`."""
+    if kernels.backend() == "numba":
+        out = np.empty(len(cidx))
+        _lane_keeping_kernel(cidx.astype(np.int64), np.ascontiguousarray(centers[..., 0]),
+                             np.ascontiguousarray(centers[..., 1]), np.ascontiguousarray(codes), CODE_DIGITS[NEAR_ROUTE],
+                             geo.in_inter, batch.near_route.tables(), lane_keeping.MAX_STEPS, out)  # fmt: skip
+        rows = np.flatnonzero(out < 0)  # a centre outside its scene's grid: the numpy path, shapely included
+        if len(rows):
+            out[rows] = _lane_keeping_numpy(batch, cidx[rows], centers[rows], codes[rows], geo.in_inter[rows])
+        return out
+    return _lane_keeping_numpy(batch, cidx, centers, codes, geo.in_inter)
+
+
+def _lane_keeping_numpy(batch: Batch, cidx: np.ndarray, centers: np.ndarray, codes: np.ndarray,
+                        in_inter: np.ndarray) -> np.ndarray:  # fmt: skip
+    """LK with the exact tests batched: a plan whose centre is near the line and outside intersections at every 10th
+    step cannot stay far for 20 counted steps (LK = 1) and is not tested further. For the others LK is bounded first
+    with the untested steps counted as far (LK = 1 means 1 for sure) and as near (LK = 0 means 0 for sure, LK being
+    monotone in the far steps); only the plans the two bounds leave open are tested at every step."""
     lab = code_digit(codes, NEAR_ROUTE)
     near = lab == MASK_IN
     mixed = lab == MASK_MIXED
@@ -201,11 +220,11 @@ def _lane_keeping(batch: Batch, cidx: np.ndarray, centers: np.ndarray, codes: np
     probe = np.zeros_like(mixed)
     probe[:, _LK_PROBES] = True
     exact(*np.nonzero(mixed & probe))
-    undecided = np.flatnonzero(~np.all((near & ~geo.in_inter)[:, _LK_PROBES], axis=1))
+    undecided = np.flatnonzero(~np.all((near & ~in_inter)[:, _LK_PROBES], axis=1))
     out = np.ones(len(near))
     if not len(undecided):
         return out
-    inter = geo.in_inter[undecided]
+    inter = in_inter[undecided]
     unknown = mixed[undecided] & ~probe[undecided]
     far_at_most = ~near[undecided]  # the untested steps counted far
     low = lane_keeping.lane_keeping(far_at_most, inter)
@@ -216,8 +235,54 @@ def _lane_keeping(batch: Batch, cidx: np.ndarray, centers: np.ndarray, codes: np
         rows = undecided[open_]
         r, c = np.nonzero(mixed[rows] & ~probe[rows])
         exact(rows[r], c)
-        out[rows] = lane_keeping.lane_keeping(~near[rows], geo.in_inter[rows])
+        out[rows] = lane_keeping.lane_keeping(~near[rows], in_inter[rows])
     return out
+
+
+@kernels.jit
+def _lane_keeping_kernel(rows, cx, cy, codes, digit, in_inter, tables, max_steps, out):  # pragma: no cover - compiled
+    """LK plan by plan, :func:`~rtw_drive.scoring.metrics.lane_keeping.lane_keeping`'s counter step by step: a
+    centre's raster digit decides near or far, a mixed cell's centre takes the exact segment test, and a plan stops
+    at its first 20 far counted steps. The probes first, as :func:`_lane_keeping_numpy` (a plan near the line and
+    outside intersections at every 10th step has LK = 1). -1 where a centre outside its scene's grid needs shapely."""
+    n, n_t = cx.shape
+    for i in range(n):
+        s = rows[i]
+        lk = 1.0
+        decided = True
+        for t in range(0, n_t, _LK_PROBE_STEP):
+            near = _near_route(s, cx[i, t], cy[i, t], codes[i, t], digit, tables)
+            if near < 0:
+                lk = -1.0
+                break
+            if near == 0 or in_inter[i, t]:
+                decided = False
+                break
+        if decided:
+            out[i] = lk
+            continue
+        count = 0
+        for t in range(n_t):
+            if in_inter[i, t]:
+                continue
+            near = _near_route(s, cx[i, t], cy[i, t], codes[i, t], digit, tables)
+            if near < 0:
+                lk = -1.0
+                break
+            count = 0 if near == 1 else count + 1
+            if count >= max_steps:
+                lk = 0.0
+                break
+        out[i] = lk
+
+
+@kernels.jit
+def _near_route(s, x, y, code, digit, tables):  # pragma: no cover - compiled
+    """1 if the centre is within 0.5 m of the route centreline, 0 if not, -1 if shapely must say (outside the grid)."""
+    lab = digit[code]
+    if lab == MASK_MIXED:
+        return segment_point(s, x, y, tables)
+    return 1 if lab == MASK_IN else 0
 
 
 def _comfort(states: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
