@@ -86,6 +86,23 @@ def test_an_edited_scene_is_not_scored_from_the_pool():
         np.testing.assert_array_equal(after[k], fresh[k], err_msg=k)
 
 
+def test_a_part_replaced_in_place_rebuilds_the_cache():
+    """One element of a part list replaced (same list object, same length): a moved agent, an equal copy of a lane."""
+    import copy
+
+    (scene,) = make_scenes("navtest", suite_seeds("navtest")[30:31])
+    first = scoring.get_cache(scene)
+    scene.lanes[0] = copy.deepcopy(scene.lanes[0])  # equal content: the cache stays valid either way
+    kept = scoring.get_cache(scene)
+    moved = copy.deepcopy(scene.agents[0])
+    moved.states = np.asarray(moved.states) + 1.0
+    scene.agents[0] = moved
+    rebuilt = scoring.get_cache(scene)
+    assert rebuilt is not first and rebuilt is not kept
+    np.testing.assert_allclose(rebuilt.agent_xyhv[0, :, :2], np.asarray(moved.states)[:, :2])
+    assert scoring.get_cache(scene) is rebuilt  # and kept from then on
+
+
 def test_pool_scenes_pools_a_set_up_front(scenes):
     assert scoring.pool_scenes(scenes[:5]) == 5
     caches = [scoring.get_cache(s) for s in scenes[:5]]

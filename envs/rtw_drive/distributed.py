@@ -304,13 +304,13 @@ class RayScorer:
     def _key(self, scene: Scene) -> tuple[str, str]:
         """(scene_id, content digest) of a scene; the digest is computed once per scene object and again only
         when the scene's parts are replaced (the rule of the local scorer's cache)."""
-        from rtw_drive.scoring.cache import _fingerprint
+        from rtw_drive.scoring.cache import same_fingerprint, scene_fingerprint
 
         if not isinstance(scene, Scene):
             raise ValueError(f"scenes must be rtw_drive.Scene objects, got {type(scene).__name__}")
-        fp = _fingerprint(scene)
+        fp = scene_fingerprint(scene)
         entry = self._seen.get(id(scene))
-        if entry is not None and entry[0]() is scene and entry[1] == fp:
+        if entry is not None and entry[0]() is scene and same_fingerprint(entry[1], fp):
             return entry[2]
         key = (str(scene.scene_id), scene_digest(scene))
         oid = id(scene)

@@ -419,25 +419,36 @@ def _score_human(cache: SceneCache, navsim_compat: bool) -> dict[str, float]:
     }
 
 
-def _fingerprint(scene: Scene) -> tuple:
-    """Cheap identity of the scene's parts: a cache built before parts were added or replaced is rebuilt.
-    (Arrays changed in place are not detected; call :func:`clear_cache` after such an edit.)"""
+def scene_fingerprint(scene: Scene) -> tuple:
+    """The scene's parts, by reference: a cache built before parts were added or replaced is rebuilt
+    (:func:`same_fingerprint`). Arrays changed in place are not detected; call :func:`clear_cache` after such an
+    edit."""
     return (
-        tuple(map(id, scene.agents)),
-        tuple(map(id, scene.lanes)),
-        tuple(map(id, scene.drivable_areas)),
-        tuple(map(id, scene.traffic_lights)),
-        id(scene.ego),
-        id(scene.human_states),
-        id(scene.route_centerline),
+        tuple(scene.agents),
+        tuple(scene.lanes),
+        tuple(scene.drivable_areas),
+        tuple(scene.traffic_lights),
+        scene.ego,
+        scene.human_states,
+        scene.route_centerline,
         tuple(scene.route_lane_ids),
     )
+
+
+def same_fingerprint(a: tuple, b: tuple) -> bool:
+    """Whether two :func:`scene_fingerprint` hold the same parts: the same objects (Python compares identical
+    references without calling their ``__eq__``), or objects equal field by field; a part whose comparison is
+    undefined (arrays of different values) counts as changed."""
+    try:
+        return bool(a == b)
+    except (ValueError, TypeError):
+        return False
 
 
 def stored_caches(scene: Scene) -> dict[str, SceneCache]:
     """The scene's stored caches by ``route_lanes`` ({} when none is stored or the scene changed since)."""
     entry = scene.__dict__.get(_CACHE_KEY)
-    if entry is None or not isinstance(entry[1], dict) or entry[0] != _fingerprint(scene):
+    if entry is None or not isinstance(entry[1], dict) or not same_fingerprint(entry[0], scene_fingerprint(scene)):
         return {}
     return {k: c for k, c in entry[1].items() if c is not None}  # a copied scene's caches come back as None
 
@@ -449,14 +460,14 @@ def get_cache(scene: Scene, route_lanes: str = DEFAULT_ROUTE_LANES) -> SceneCach
     entry = scene.__dict__.get(_CACHE_KEY)
     if entry is not None and isinstance(entry[1], dict):  # the common case, without copying the stored dict
         cache = entry[1].get(route_lanes)
-        if cache is not None and entry[0] == _fingerprint(scene):
+        if cache is not None and same_fingerprint(entry[0], scene_fingerprint(scene)):
             return cache
     caches = stored_caches(scene)
     cache = caches.get(route_lanes)
     if cache is None:
         cache = _with_route_lanes(next(iter(caches.values())), route_lanes) if caches else build_cache(scene, route_lanes)
         caches[route_lanes] = cache
-        scene.__dict__[_CACHE_KEY] = (_fingerprint(scene), caches)
+        scene.__dict__[_CACHE_KEY] = (scene_fingerprint(scene), caches)
     return cache
 
 
