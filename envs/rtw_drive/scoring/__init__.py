@@ -42,10 +42,10 @@ Everything a scene needs that does not depend on the plan is built once and cach
 (``scene.__dict__["_rtw_cache"]``): the map masks, lane polygons, route line, agent arrays, the tracked
 and scored PDM-Closed reference (:mod:`rtw_drive.scoring.pdm_closed`; EP's m_ref * progress_ref for PDMS and
 EPDMS; :func:`reference_trajectory` shows it, ``references=`` of :func:`score` replaces it), and the human trajectory's
-sub-scores for the human filter. The cache is rebuilt when the
-scene's parts are replaced (agents, lanes, lights, ego, route or human trajectory: :func:`get_cache` keeps a
-cheap fingerprint) and is never pickled or deep-copied (the copy rebuilds its own); after editing arrays in
-place call :func:`clear_cache`.
+sub-scores for the human filter. The cache is rebuilt when the scene's parts are replaced (agents, lanes, lights,
+ego, route or human trajectory, a list or one of its elements: :func:`get_cache` keeps the parts by reference,
+:func:`~rtw_drive.scoring.cache.scene_fingerprint`) and is never pickled or deep-copied (the copy rebuilds its own);
+after editing arrays in place call :func:`clear_cache`.
 
 The rules are in docs/scoring.md and in the metric modules; the ones that live here:
 

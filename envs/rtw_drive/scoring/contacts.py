@@ -26,7 +26,7 @@ import numpy as np
 from rtw_drive.scenes.scene import N_STATES
 from rtw_drive.scoring import kernels
 from rtw_drive.scoring.batch import DT, PAIR_WINDOW_STARTS, PAIR_WINDOW_WIDTH, Batch
-from rtw_drive.scoring.geometry import EGO_HALF_LENGTH, EGO_HALF_WIDTH, EGO_RADIUS, obb_intersect
+from rtw_drive.scoring.geometry import EGO_HALF_LENGTH, EGO_HALF_WIDTH, EGO_RADIUS, OBB_EPS, obb_intersect
 from rtw_drive.scoring.metrics import ttc
 from rtw_drive.scoring.tracking import SPEED
 
@@ -250,7 +250,6 @@ _N_WINDOWS = len(PAIR_WINDOW_STARTS)
 _PROJECTIONS = np.array(ttc.PROJECTION_STEPS, dtype=np.int64)
 _HORIZON = max(ttc.PROJECTION_STEPS) * DT
 _FARTHEST = float(max(ttc.PROJECTION_STEPS))
-_OBB_EPS = 1e-9
 
 
 @kernels.jit
@@ -260,13 +259,13 @@ def _obb(cx1, cy1, c1, s1, hl1, hw1, cx2, cy2, c2, s2, hl2, hw2):  # pragma: no 
     dx, dy = cx2 - cx1, cy2 - cy1
     cd = abs(c1 * c2 + s1 * s2)
     sd = abs(c1 * s2 - s1 * c2)
-    if not abs(dx * c1 + dy * s1) <= hl1 + hl2 * cd + hw2 * sd + _OBB_EPS:
+    if not abs(dx * c1 + dy * s1) <= hl1 + hl2 * cd + hw2 * sd + OBB_EPS:
         return False
-    if not abs(-dx * s1 + dy * c1) <= hw1 + hl2 * sd + hw2 * cd + _OBB_EPS:
+    if not abs(-dx * s1 + dy * c1) <= hw1 + hl2 * sd + hw2 * cd + OBB_EPS:
         return False
-    if not abs(dx * c2 + dy * s2) <= hl2 + hl1 * cd + hw1 * sd + _OBB_EPS:
+    if not abs(dx * c2 + dy * s2) <= hl2 + hl1 * cd + hw1 * sd + OBB_EPS:
         return False
-    return abs(-dx * s2 + dy * c2) <= hw2 + hl1 * sd + hw1 * cd + _OBB_EPS
+    return abs(-dx * s2 + dy * c2) <= hw2 + hl1 * sd + hw1 * cd + OBB_EPS
 
 
 @kernels.jit

@@ -45,6 +45,8 @@ EGO_HALF_WIDTH = EGO_WIDTH / 2.0
 EGO_RADIUS = float(np.hypot(EGO_HALF_LENGTH, EGO_HALF_WIDTH))
 
 MASK_OUT, MASK_IN, MASK_MIXED = 0, 1, 2
+#: :func:`obb_intersect`'s tolerance (m): boxes this close count as touching.
+OBB_EPS = 1e-9
 
 
 def wrap_angle(angle: np.ndarray | float) -> np.ndarray:
@@ -159,7 +161,7 @@ def obb_intersect(
     c2, s2 = np.cos(h2), np.sin(h2)
     cd = np.abs(c1 * c2 + s1 * s2)  # |cos(h2 - h1)|
     sd = np.abs(c1 * s2 - s1 * c2)  # |sin(h2 - h1)|
-    eps = 1e-9
+    eps = OBB_EPS
     ok = np.abs(dx * c1 + dy * s1) <= hl1 + hl2 * cd + hw2 * sd + eps
     ok &= np.abs(-dx * s1 + dy * c1) <= hw1 + hl2 * sd + hw2 * cd + eps
     ok &= np.abs(dx * c2 + dy * s2) <= hl2 + hl1 * cd + hw1 * sd + eps
