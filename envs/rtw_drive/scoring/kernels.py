@@ -7,7 +7,13 @@ The kernels live next to the numpy code they replace; this module chooses betwee
   65 array operations whatever the number of plans (a fixed ~4 ms per call for 8 plans or 512);
 - the comfort tests C, C2 and HC (:mod:`rtw_drive.scoring.metrics.comfort`): twelve filters, their rounding and
   the bounds, one plan at a time, stopping at a plan's first failed check;
-- the raster-code lookup of the map queries (:class:`rtw_drive.scoring.geometry.MaskBank`).
+- the raster-code lookup of the map queries (:class:`rtw_drive.scoring.geometry.MaskBank`), the exact
+  point-in-polygon test of the mixed raster cells (ray crossing with an error bound; an undecided point goes to
+  shapely) and the route-band test (:class:`rtw_drive.scoring.geometry.SegmentBank`);
+- the contact search (:mod:`rtw_drive.scoring.contacts`): per plan and agent a bounds test, then per time window
+  and step the centre cull and the separating-axis test of the two boxes, the hits gathered into growing tables;
+- lane keeping (:mod:`rtw_drive.scoring.passes`): plan by plan, every 10th step probed first (near the route
+  and outside intersections at all of them means LK = 1), then the far steps counted up to the first failing run.
 
 They run the numpy code's arithmetic plan by plan in the same order (additions and products are IEEE-exact in
 both, so those agree bit for bit). ``sin``, ``cos`` and ``tan`` come from the C library here and from numpy's
