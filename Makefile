@@ -7,7 +7,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.sb3-rtw-installed
 PYTEST_WORKERS ?= 2
 
-.PHONY: demo demo-quick test wheel-check lint format bench install clean
+.PHONY: demo demo-quick test wheel-check lint format bench install clean clean-kernels
 
 $(PY):
 	$(PYTHON) -m venv $(VENV)
@@ -45,5 +45,9 @@ bench: $(STAMP)
 	$(PY) benchmarks/bench_train.py
 	$(PY) benchmarks/bench_learning.py
 
-clean:
+# numba's on-disk caches of the scorer's kernels (keyed by source file, not by kernels.jit's options)
+clean-kernels:
+	find envs -name '*.nbi' -delete -o -name '*.nbc' -delete
+
+clean: clean-kernels
 	rm -rf $(VENV) build dist *.egg-info runs

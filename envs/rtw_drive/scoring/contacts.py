@@ -268,7 +268,7 @@ def _obb(cx1, cy1, c1, s1, hl1, hw1, cx2, cy2, c2, s2, hl2, hw2):  # pragma: no 
     return abs(-dx * s2 + dy * c2) <= hw2 + hl1 * sd + hw1 * cd + OBB_EPS
 
 
-@kernels.jit
+@kernels.jit_alloc
 def _push(buf, n, row):  # pragma: no cover - compiled
     """Append ``row`` to the growing (capacity, width) table ``buf`` holding ``n`` rows; returns the table."""
     if n == buf.shape[0]:
@@ -280,7 +280,7 @@ def _push(buf, n, row):  # pragma: no cover - compiled
     return buf
 
 
-@kernels.jit
+@kernels.jit_alloc
 def _hits_kernel(rows, agent_offset, agent_count, cx, cy, cos_h, sin_h, vx, vy, max_speed, xyhv, a_cos, a_sin, valid,
                  hl, hw, radius, bounds, window_bounds):  # pragma: no cover - compiled  # fmt: skip
     """:func:`find_hits` plan by plan: the swept-bounds and per-window tests of the numpy broad phase, then per step
@@ -327,9 +327,9 @@ def _hits_kernel(rows, agent_offset, agent_count, cx, cy, cos_h, sin_h, vx, vy, 
             rw = r + (EGO_RADIUS + CULL_MARGIN + WINDOW_SLACK)
             reach2 = (EGO_RADIUS + r + CULL_MARGIN) ** 2
             for w in range(_N_WINDOWS):
-                wb = window_bounds[:, a, w]
-                if not (wlo[w, 0] - rw <= wb[2] and whi[w, 0] + rw >= wb[0] and wlo[w, 1] - rw <= wb[3]
-                        and whi[w, 1] + rw >= wb[1]):  # fmt: skip
+                if not (wlo[w, 0] - rw <= window_bounds[2, a, w] and whi[w, 0] + rw >= window_bounds[0, a, w]
+                        and wlo[w, 1] - rw <= window_bounds[3, a, w]
+                        and whi[w, 1] + rw >= window_bounds[1, a, w]):  # fmt: skip (no view: no reference count)
                     continue
                 t0 = w * PAIR_WINDOW_WIDTH
                 t1 = n_t if w == _N_WINDOWS - 1 else t0 + PAIR_WINDOW_WIDTH

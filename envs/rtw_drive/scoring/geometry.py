@@ -478,6 +478,8 @@ class SegmentBank:
         id_offset = np.concatenate([[0], np.cumsum([len(ix.ids) for ix in indices])[:-1]])
         # global sorted keys of the non-empty cells, and their rows in the concatenated piece lists
         self.keys = np.concatenate([ix.keys + o for ix, o in zip(indices, self.cell_offset, strict=True)])
+        # scene i's keys are keys[key_start[i]:key_start[i + 1]] (the compiled test searches only those)
+        self.key_start = np.concatenate([[0], np.cumsum([len(ix.keys) for ix in indices])]).astype(np.int64)
         self.lo = np.concatenate([ix.start[:-1] + o for ix, o in zip(indices, id_offset, strict=True)])
         self.count = np.concatenate([ix.counts for ix in indices])
         self.ids = np.concatenate([ix.ids for ix in indices])
@@ -525,8 +527,8 @@ class SegmentBank:
 
     def tables(self) -> tuple:
         """The arrays the compiled test reads (:func:`segment_point`), in its order."""
-        return (self.x0, self.y0, self.cell, self.nx, self.ny, self.cell_offset, self.keys, self.lo, self.count, self.ids,
-                self.piece_offset, self.p0, self.p1, self.r2)  # fmt: skip
+        return (self.x0, self.y0, self.cell, self.nx, self.ny, self.cell_offset, self.keys, self.key_start, self.lo,
+                self.count, self.ids, self.piece_offset, self.p0, self.p1, self.r2)  # fmt: skip
 
     def _outside_grid(self, idx: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         """The shapely path for points outside their scene's grid (``dwithin`` of the polylines)."""
@@ -838,14 +840,21 @@ def segment_point(s, px, py, tables):  # pragma: no cover - compiled
     """One point of :meth:`SegmentBank.contains` in scene ``s`` (``tables``: :meth:`SegmentBank.tables`), the same
     arithmetic (:func:`_point_segment_dist2`'s): 1 within the radius of a listed piece, 0 not, -1 outside the scene's
     grid (the caller asks shapely)."""
-    x0, y0, cell, nx, ny, cell_offset, keys, lo, count, ids, piece_offset, p0, p1, r2 = tables
+    x0, y0, cell, nx, ny, cell_offset, keys, key_start, lo, count, ids, piece_offset, p0, p1, r2 = tables
     fx = np.floor((px - x0[s]) / cell[s])
     fy = np.floor((py - y0[s]) / cell[s])
     if not (fx >= 0 and fx < nx[s] and fy >= 0 and fy < ny[s]):
         return -1
     c = cell_offset[s] + int(fy) * nx[s] + int(fx)
-    pos = np.searchsorted(keys, c)
-    if pos >= len(keys) or keys[pos] != c:
+    pos, end = key_start[s], key_start[s + 1]  # binary search of the scene's own keys (a short, cache-local range)
+    hi = end
+    while pos < hi:
+        mid = (pos + hi) >> 1
+        if keys[mid] < c:
+            pos = mid + 1
+        else:
+            hi = mid
+    if pos >= end or keys[pos] != c:
         return 0
     for m in range(count[pos]):
         piece = ids[lo[pos] + m] + piece_offset[s]

@@ -76,7 +76,17 @@ def set_backend(name: str) -> str:
 
 
 def jit(func):
-    """``numba.njit(cache=True)`` (no fast-math: IEEE arithmetic in the written order), or the function as is."""
+    """``numba.njit(cache=True)`` (no fast-math: IEEE arithmetic in the written order) without numba's reference
+    counting, or the function as is. For kernels that allocate no array (numba refuses to compile one that does):
+    with reference counting, every array handed to a compiled function costs two atomic count updates per call,
+    which made a point-by-point map test that reads 15 tables 7x slower (``benchmarks/bench_scoring.py``'s LK)."""
+    if numba is None:  # pragma: no cover
+        return func
+    return numba.njit(cache=True, nogil=True, _nrt=False)(func)
+
+
+def jit_alloc(func):
+    """:func:`jit` with numba's reference counting, for the kernels that allocate arrays (scratch, growing tables)."""
     if numba is None:  # pragma: no cover
         return func
     return numba.njit(cache=True, nogil=True)(func)

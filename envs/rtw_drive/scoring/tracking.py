@@ -375,7 +375,7 @@ def _track_fields(
     vel_prof, dh = _velocity_and_turns(ref_f, sc_all, navsim_compat)  # (M, N)
     if kernels.backend() == "numba":
         states = np.empty((n, t_len, N_STATE_FIELDS))
-        _track_kernel(ref_f, sc_all, vel_prof, dh, first, _LAT_ROWS, states)
+        _track_kernel(ref_f, sc_all, vel_prof, dh, first, _LAT_ROWS, np.empty((5, t_len - 2 + _LAT_ROWS.shape[1])), states)
         return states
     curv_prof = _fit_curvature(vel_prof * DT, dh)
     n_prof = vel_prof.shape[0]
@@ -495,7 +495,7 @@ assert Q_LATERAL[0] == 1.0 and Q_LATERAL[2] == 0.0, "the kernel writes out nuPla
 
 
 @kernels.jit
-def _track_kernel(ref_f, sc, velocity, dh, first, lat_rows, out):  # pragma: no cover - compiled (tested against numpy)
+def _track_kernel(ref_f, sc, velocity, dh, first, lat_rows, work, out):  # pragma: no cover - compiled (tested against numpy)
     """The closed loop of :func:`_track_fields`, plan by plan: the curvature fit (:func:`_fit_curvature`), the
     window sums (:func:`_window_sums`) and the 40 steps, each operation as the numpy code writes it.
 
@@ -505,17 +505,14 @@ def _track_kernel(ref_f, sc, velocity, dh, first, lat_rows, out):  # pragma: no 
     :param dh: (M, N) wrapped reference heading differences
     :param first: (9, N) initial states
     :param lat_rows: (5, H) the curvature-window weights (``_LAT_ROWS``)
+    :param work: (5, M + H - 1) scratch (the kernel allocates nothing)
     :param out: (N, T, 9) output states
     """
     m, n = velocity.shape
     t_len = m + 1
     hor = lat_rows.shape[1]
     k0, k1, k2, c1, c2, c3, d1, d2, d3 = _K_W
-    vdt = np.empty(m)
-    dhi = np.empty(m)
-    cp = np.empty(m)
-    dp = np.empty(m)
-    curv = np.empty(m + hor - 1)
+    vdt, dhi, cp, dp, curv = work[0], work[1], work[2], work[3], work[4]  # the first M entries of the first four
     for i in range(n):
         # curvature fit (Thomas algorithm), then padded with its last value for the windows
         for j in range(m):

@@ -278,7 +278,7 @@ def _comfort_compiled(lon, heading, yaw_rate, yaw_accel, with_c1: bool) -> tuple
     n, t = lon.shape
     c1, c2 = np.ones(n, dtype=bool), np.ones(n, dtype=bool)
     args = (np.ascontiguousarray(a, dtype=np.float64) for a in (lon, heading, yaw_rate, yaw_accel))
-    _comfort_kernel(*args, *_kernel_matrices(t), *_whole_sequence_factors(t), with_c1, c1, c2)
+    _comfort_kernel(*args, *_kernel_matrices(t), *_whole_sequence_factors(t), with_c1, np.empty((7, t)), c1, c2)
     return c1, c2
 
 
@@ -331,12 +331,11 @@ def _k_lon_ok(sig):  # pragma: no cover - compiled
 
 
 @kernels.jit
-def _comfort_kernel(lon, heading, yaw_rate, yaw_accel, mats, reach, low_u, low_w, with_c1, c1, c2):  # pragma: no cover
-    """C (if ``with_c1``) and C2 of each plan, :func:`comfort_both`'s filters and checks plan by plan."""
+def _comfort_kernel(lon, heading, yaw_rate, yaw_accel, mats, reach, low_u, low_w, with_c1, work, c1, c2):  # pragma: no cover
+    """C (if ``with_c1``) and C2 of each plan, :func:`comfort_both`'s filters and checks plan by plan (``work``: a
+    (7, T) scratch; the kernel allocates nothing)."""
     n, t = lon.shape
-    h = np.empty(t)
-    x = np.empty(t)
-    yaw_r, yaw_a, f1, f2, f3 = np.empty(t), np.empty(t), np.empty(t), np.empty(t), np.empty(t)
+    h, x, yaw_r, yaw_a, f1, f2, f3 = work[0], work[1], work[2], work[3], work[4], work[5], work[6]
     for p in range(n):
         # unwrap (as :func:`unwrap`: the first heading plus the running sum of the wrapped differences)
         h[0] = heading[p, 0]
