@@ -326,10 +326,10 @@ def _hits_kernel(rows, agent_offset, agent_count, cx, cy, cos_h, sin_h, vx, vy, 
                 continue
             rw = r + (EGO_RADIUS + CULL_MARGIN + WINDOW_SLACK)
             reach2 = (EGO_RADIUS + r + CULL_MARGIN) ** 2
-            for w in range(_N_WINDOWS):
-                if not (wlo[w, 0] - rw <= window_bounds[2, a, w] and whi[w, 0] + rw >= window_bounds[0, a, w]
-                        and wlo[w, 1] - rw <= window_bounds[3, a, w]
-                        and whi[w, 1] + rw >= window_bounds[1, a, w]):  # fmt: skip (no view: no reference count)
+            for w in range(_N_WINDOWS):  # the window bounds read in place (a view would be reference-counted)
+                wb = window_bounds
+                if not (wlo[w, 0] - rw <= wb[2, a, w] and whi[w, 0] + rw >= wb[0, a, w] and wlo[w, 1] - rw <= wb[3, a, w]
+                        and whi[w, 1] + rw >= wb[1, a, w]):  # fmt: skip
                     continue
                 t0 = w * PAIR_WINDOW_WIDTH
                 t1 = n_t if w == _N_WINDOWS - 1 else t0 + PAIR_WINDOW_WIDTH
