@@ -294,6 +294,7 @@ def _hits_kernel(rows, agent_offset, agent_count, cx, cy, cos_h, sin_h, vx, vy, 
     row = np.empty(4, dtype=np.int64)
     wlo = np.empty((_N_WINDOWS, 2))
     whi = np.empty((_N_WINDOWS, 2))
+    wb = window_bounds
     for i in range(n):
         s = rows[i]
         a0, na = agent_offset[s], agent_count[s]
@@ -327,7 +328,6 @@ def _hits_kernel(rows, agent_offset, agent_count, cx, cy, cos_h, sin_h, vx, vy, 
             rw = r + (EGO_RADIUS + CULL_MARGIN + WINDOW_SLACK)
             reach2 = (EGO_RADIUS + r + CULL_MARGIN) ** 2
             for w in range(_N_WINDOWS):  # the window bounds read in place (a view would be reference-counted)
-                wb = window_bounds
                 if not (wlo[w, 0] - rw <= wb[2, a, w] and whi[w, 0] + rw >= wb[0, a, w] and wlo[w, 1] - rw <= wb[3, a, w]
                         and whi[w, 1] + rw >= wb[1, a, w]):  # fmt: skip
                     continue
