@@ -118,11 +118,52 @@ def test_waypoint_overlaps_match_numpy():
 
 def _polygon_table(polys):
     import shapely
-    from rtw_drive.scoring.geometry import ring_segments
+    from rtw_drive.scoring.geometry import edge_bands, ring_segments
 
     polys = np.array(polys, dtype=object)
-    segs, start = ring_segments(polys)
-    return (polys, shapely.bounds(polys), np.zeros(1, dtype=np.int64), np.array([len(polys)]), (segs, start))
+    bands = edge_bands(*ring_segments(polys))
+    return (polys, shapely.bounds(polys), np.zeros(1, dtype=np.int64), np.array([len(polys)]), bands)
+
+
+def _many_edges(seed: int = 0):
+    """A star-shaped ring of 600 jittered vertices with a hole of 90: many bands, edges of every slope."""
+    import shapely
+
+    rng = np.random.default_rng(seed)
+    a = np.sort(rng.uniform(0, 2 * np.pi, 600))
+    r = 10.0 + rng.uniform(-2.0, 2.0, 600)
+    shell = np.stack([30 + r * np.cos(a), 10 + r * np.sin(a)], axis=1)
+    b = np.linspace(0, 2 * np.pi, 90, endpoint=False)
+    hole = np.stack([30 + 3 * np.cos(b), 10 + 3 * np.sin(b)], axis=1)
+    return shapely.Polygon(shell, holes=[hole])
+
+
+def test_edge_bands_list_every_edge_a_height_meets():
+    """Every edge whose closed y-range holds a height is among that height's band's rows (so the crossing test
+    sees every edge that can count), at band boundaries, vertices and the polygon's extremes too."""
+    import shapely
+    from rtw_drive.scoring.geometry import concat_edge_bands, edge_bands, ring_segments
+
+    polys = [_many_edges(1), shapely.box(0, 0, 1, 1), shapely.Polygon([(0, 5), (4, 5), (2, 5.001)])]
+    segs, start = ring_segments(np.array(polys, dtype=object))
+    one = edge_bands(segs, start)
+    both = concat_edge_bands([edge_bands(*ring_segments(np.array([p], dtype=object))) for p in polys])
+    for field in one._fields:
+        np.testing.assert_array_equal(getattr(one, field), getattr(both, field))
+    assert one.first[1] - one.first[0] > 50  # the large polygon has many bands
+    rng = np.random.default_rng(2)
+    for p in range(len(polys)):
+        rows = segs[start[p] : start[p + 1]]
+        n = one.first[p + 1] - one.first[p]
+        edges_y = np.concatenate([rows[:, 1], rows[:, 3]])
+        band_edges = one.y0[p] + np.arange(n + 1) / one.inv[p] if one.inv[p] > 0 else one.y0[p : p + 1]
+        ys = np.concatenate([edges_y, band_edges, rng.uniform(edges_y.min(), edges_y.max(), 200)])
+        for y in ys:
+            b = int(min(max(np.floor((y - one.y0[p]) * one.inv[p]), 0.0), n - 1))
+            g = one.first[p] + b
+            listed = {tuple(r) for r in one.segs[one.ptr[g] : one.ptr[g + 1]]}
+            meets = rows[(np.minimum(rows[:, 1], rows[:, 3]) <= y) & (np.maximum(rows[:, 1], rows[:, 3]) >= y)]
+            assert {tuple(r) for r in meets} <= listed
 
 
 def test_point_in_polygon_kernel_matches_shapely():
@@ -137,10 +178,11 @@ def test_point_in_polygon_kernel_matches_shapely():
         shapely.Polygon([(12, 0), (20, 0), (20, 2), (14, 2), (14, 8), (12, 8), (12, 4)]),  # concave, collinear vertex
         shapely.MultiPolygon([shapely.Polygon([(0, 12), (4, 12), (2, 15)]), shapely.Polygon([(5, 12), (9, 12), (7, 15.5)])]),
         shapely.Polygon([(0.1, 20.3), (7.7, 20.1), (9.9, 27.3), (3.3, 25.9)]),  # edges no float lies on exactly
+        _many_edges(),  # many bands
     ]
     table = _polygon_table(polys)
     rng = np.random.default_rng(0)
-    pts = [rng.uniform(-1, 21, (4000, 2)) * [1, 1.4]]
+    pts = [rng.uniform(-1, 21, (4000, 2)) * [1, 1.4], rng.uniform([18, -2], [42, 22], (4000, 2))]
     coords = shapely.get_coordinates(np.array(polys, dtype=object))
     pts.append(coords)  # every vertex
     pts.append((coords[:-1] + coords[1:]) / 2.0)  # edge midpoints (and some chords)
@@ -152,7 +194,7 @@ def test_point_in_polygon_kernel_matches_shapely():
         want |= shapely.contains_xy(p, x, y)
     sidx = np.zeros(len(x), dtype=np.int64)
     state = np.empty(len(x), dtype=np.int8)
-    _inside_kernel(sidx, x, y, table[2], table[3], table[1], table[4][1], table[4][0], state)
+    _inside_kernel(sidx, x, y, table[2], table[3], table[1], table[4], state)
     decided = state >= 0
     np.testing.assert_array_equal(state[decided] == 1, want[decided])
     assert (~decided).sum() >= len(coords) and decided.mean() > 0.5  # boundary points deferred, the rest decided

@@ -29,6 +29,7 @@ polyline" exactly from per-cell candidate lists.
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import NamedTuple
 
 import numpy as np
 import shapely
@@ -364,6 +365,71 @@ def ring_segments(polygons: list[shapely.Geometry]) -> tuple[np.ndarray, np.ndar
     return segs, np.searchsorted(owner, np.arange(len(polys) + 1)).astype(np.int64)
 
 
+#: Ring edges per horizontal band that :func:`edge_bands` aims at, and its most bands per polygon.
+EDGES_PER_BAND = 8
+MAX_BANDS = 1024
+
+
+class EdgeBands(NamedTuple):
+    """The ring edges of P polygons bucketed by horizontal bands, for the ray-crossing test: polygon ``p`` has
+    ``n_p = first[p + 1] - first[p]`` bands, a point at height ``y`` falls in band
+    ``b = clip(floor((y - y0[p]) * inv[p]), 0, n_p - 1)``, and rows ``ptr[first[p] + b]:ptr[first[p] + b + 1]`` of
+    ``segs`` are, in ring order, the edges whose closed y-range meets that band. The band of a height is monotone in
+    it, so every edge whose y-range holds ``y`` is listed in ``y``'s band: the only edges a ray from the point can
+    cross or touch."""
+
+    segs: np.ndarray  #: (B, 4) x1, y1, x2, y2; an edge is repeated in every band it meets
+    y0: np.ndarray  #: (P,) the lowest y of each polygon's edges
+    inv: np.ndarray  #: (P,) bands per metre (0 for a polygon of no height)
+    first: np.ndarray  #: (P + 1,) each polygon's first band
+    ptr: np.ndarray  #: (n_bands + 1,) each band's first row of ``segs``
+
+
+def edge_bands(segs: np.ndarray, start: np.ndarray) -> EdgeBands:
+    """:class:`EdgeBands` of :func:`ring_segments`' output: about :data:`EDGES_PER_BAND` edges a band, at most
+    :data:`MAX_BANDS` bands a polygon."""
+    segs = np.asarray(segs, dtype=np.float64).reshape(-1, 4)
+    start = np.asarray(start, dtype=np.int64)
+    n_edges = np.diff(start)
+    owner = np.repeat(np.arange(len(n_edges)), n_edges)
+    ylo, yhi = np.minimum(segs[:, 1], segs[:, 3]), np.maximum(segs[:, 1], segs[:, 3])
+    y0, y1 = np.zeros(len(n_edges)), np.zeros(len(n_edges))
+    has = n_edges > 0
+    if has.any():
+        y0[has] = np.minimum.reduceat(ylo, start[:-1][has])
+        y1[has] = np.maximum.reduceat(yhi, start[:-1][has])
+    n_bands = np.clip(n_edges // EDGES_PER_BAND, 1, MAX_BANDS)
+    height = y1 - y0
+    inv = np.where(height > 0.0, n_bands / np.where(height > 0.0, height, 1.0), 0.0)
+
+    def band(y: np.ndarray) -> np.ndarray:  # the kernel's formula (_band_rows)
+        return np.clip(np.floor((y - y0[owner]) * inv[owner]), 0, n_bands[owner] - 1).astype(np.int64)
+
+    lo = band(ylo)
+    reps = band(yhi) - lo + 1
+    edge = np.repeat(np.arange(len(segs)), reps)
+    first = np.concatenate([[0], np.cumsum(n_bands)]).astype(np.int64)
+    gband = first[owner[edge]] + lo[edge] + (np.arange(len(edge)) - np.repeat(np.cumsum(reps) - reps, reps))
+    order = np.argsort(gband, kind="stable")  # by band, ring order within a band
+    ptr = np.searchsorted(gband[order], np.arange(first[-1] + 1)).astype(np.int64)
+    return EdgeBands(np.ascontiguousarray(segs[edge[order]]), y0, inv, first, ptr)
+
+
+def concat_edge_bands(parts: list[EdgeBands]) -> EdgeBands:
+    """Several :class:`EdgeBands` as one, the polygons in the order of ``parts``."""
+    if not parts:
+        return edge_bands(np.zeros((0, 4)), np.zeros(1, dtype=np.int64))
+    rows = np.cumsum([0] + [len(b.segs) for b in parts])
+    bands = np.cumsum([0] + [len(b.ptr) - 1 for b in parts])
+    return EdgeBands(
+        np.ascontiguousarray(np.concatenate([b.segs for b in parts])),
+        np.concatenate([b.y0 for b in parts]),
+        np.concatenate([b.inv for b in parts]),
+        np.concatenate([*(b.first[:-1] + o for b, o in zip(parts, bands[:-1], strict=True)), bands[-1:]]).astype(np.int64),
+        np.concatenate([*(b.ptr[:-1] + o for b, o in zip(parts, rows[:-1], strict=True)), rows[-1:]]).astype(np.int64),
+    )
+
+
 class SegmentIndex:
     """Exact "within ``radius`` of any of these polylines" queries, culled by a uniform grid of cells.
 
@@ -555,11 +621,11 @@ class MultiMask:
         self.outside_code = sum(MASK_MIXED * 3**j for j in range(len(masks)))
         self._segments: dict[int, tuple[np.ndarray, np.ndarray]] = {}
 
-    def segments(self, which: int) -> tuple[np.ndarray, np.ndarray]:
-        """:func:`ring_segments` of predicate ``which``'s polygons (built on first use; it must have polygons)."""
+    def segments(self, which: int) -> EdgeBands:
+        """:func:`edge_bands` of predicate ``which``'s polygons (built on first use; it must have polygons)."""
         hit = self._segments.get(which)
         if hit is None:
-            hit = self._segments[which] = ring_segments(self.polygons[which])
+            hit = self._segments[which] = edge_bands(*ring_segments(self.polygons[which]))
         return hit
 
     def with_mask(self, which: int, mask: GridMask) -> MultiMask:
@@ -620,13 +686,9 @@ class MaskBank:
                 polys = np.array([g for p in lists for g in p], dtype=object)
                 bounds = shapely.bounds(polys) if len(polys) else np.zeros((0, 4))
                 offset = np.concatenate([[0], np.cumsum(count)[:-1]]).astype(np.int64)
-                # every ring edge, for the compiled point-in-polygon test (kept per scene's MultiMask)
-                per_scene = [m.segments(which) for m in self.masks]
-                n_seg = np.cumsum([0] + [len(sg) for sg, _ in per_scene])
-                segs = np.concatenate([sg for sg, _ in per_scene]) if per_scene else np.zeros((0, 4))
-                firsts = [st[:-1] + o for (_, st), o in zip(per_scene, n_seg[:-1], strict=True)]
-                segments = (np.ascontiguousarray(segs), np.concatenate([*firsts, n_seg[-1:]]).astype(np.int64))
-                self._polygon_tables[which] = (polys, np.ascontiguousarray(bounds), offset, count, segments)
+                # the ring edges by band, for the compiled point-in-polygon test (kept per scene's MultiMask)
+                bands = concat_edge_bands([m.segments(which) for m in self.masks])
+                self._polygon_tables[which] = (polys, np.ascontiguousarray(bounds), offset, count, bands)
         return self._polygon_tables[which]
 
     def codes(self, idx: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -697,7 +759,7 @@ def _contains_compiled(table: tuple, which: int, idx: np.ndarray, x: np.ndarray,
     state = np.empty(x.shape, dtype=np.int8)
     _contains_kernel(rows, np.ascontiguousarray(x).reshape(n, -1), np.ascontiguousarray(y).reshape(n, -1),
                      np.ascontiguousarray(codes).reshape(n, -1), CODE_DIGITS[which], table[2], table[3], table[1],
-                     table[4][1], table[4][0], state.reshape(n, -1))  # fmt: skip
+                     table[4], state.reshape(n, -1))  # fmt: skip
     out = state == 1
     left = np.flatnonzero(state < 0)
     if len(left):
@@ -710,12 +772,12 @@ def _contains_compiled(table: tuple, which: int, idx: np.ndarray, x: np.ndarray,
 def _inside_any(table: tuple, sidx: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
     """Whether each point is strictly inside at least one polygon of its scene (``table`` from
     :meth:`MaskBank._polygon_table`): the polygons whose bounds hold the point, tested in one vectorised call."""
-    polys, bounds, offset, count, segments = table
-    if segments is not None and kernels.backend() == "numba":
+    polys, bounds, offset, count, bands = table
+    if bands is not None and kernels.backend() == "numba":
         # the compiled crossing test; it leaves to shapely only the points it cannot decide exactly (on or within
         # rounding of a polygon's boundary)
         state = np.empty(len(sidx), dtype=np.int8)
-        _inside_kernel(sidx.astype(np.int64), x, y, offset, count, bounds, segments[1], segments[0], state)
+        _inside_kernel(sidx.astype(np.int64), x, y, offset, count, bounds, bands, state)
         out = state == 1
         left = np.flatnonzero(state < 0)
         if len(left):
@@ -764,10 +826,11 @@ _ORIENTATION_EPS = 1e-15
 
 @kernels.jit
 def _crossing_parity(px, py, segs, lo, hi):  # pragma: no cover - compiled
-    """1 if (px, py) is strictly inside the polygon whose ring edges are ``segs[lo:hi]``, 0 if strictly outside,
-    -1 if it lies on the boundary or within rounding of it (the caller asks shapely). A ray towards +x crosses the
-    upward-half-open edges, as GEOS's ``RayCrossingCounter`` counts them; each orientation is used only where its
-    float64 sign is certain, so every answer given is exact."""
+    """1 if (px, py) is strictly inside the polygon whose ring edges meeting height ``py`` are among ``segs[lo:hi]``
+    (its :class:`EdgeBands` band), 0 if strictly outside, -1 if it lies on the boundary or within rounding of it
+    (the caller asks shapely). A ray towards +x crosses the upward-half-open edges, as GEOS's
+    ``RayCrossingCounter`` counts them; each orientation is used only where its float64 sign is certain, so every
+    answer given is exact. An edge whose y-range misses ``py`` changes nothing, so the band's edges suffice."""
     crossings = 0
     for e in range(lo, hi):
         x1, y1, x2, y2 = segs[e, 0], segs[e, 1], segs[e, 2], segs[e, 3]
@@ -791,21 +854,24 @@ def _crossing_parity(px, py, segs, lo, hi):  # pragma: no cover - compiled
 
 
 @kernels.jit
-def _inside_kernel(sidx, x, y, offset, count, bounds, seg_start, segs, out):  # pragma: no cover - compiled
+def _inside_kernel(sidx, x, y, offset, count, bounds, bands, out):  # pragma: no cover - compiled
     """:func:`_inside_any` point by point: 1 strictly inside one of its scene's polygons, 0 inside none, -1 where a
     polygon could not decide and none decided inside."""
     for q in range(len(x)):
-        out[q] = _inside_point(x[q], y[q], sidx[q], offset, count, bounds, seg_start, segs)
+        out[q] = _inside_point(x[q], y[q], sidx[q], offset, count, bounds, bands)
 
 
 @kernels.jit
-def _inside_point(px, py, s, offset, count, bounds, seg_start, segs):  # pragma: no cover - compiled
-    """One point of :func:`_inside_kernel`."""
+def _inside_point(px, py, s, offset, count, bounds, bands):  # pragma: no cover - compiled
+    """One point of :func:`_inside_kernel`; ``bands``: the polygons' :class:`EdgeBands`."""
+    segs, y0, inv, first, ptr = bands
     res = 0
     for pid in range(offset[s], offset[s] + count[s]):
         if not (bounds[pid, 0] <= px <= bounds[pid, 2] and bounds[pid, 1] <= py <= bounds[pid, 3]):
             continue
-        r = _crossing_parity(px, py, segs, seg_start[pid], seg_start[pid + 1])
+        b = min(max(np.floor((py - y0[pid]) * inv[pid]), 0.0), first[pid + 1] - first[pid] - 1)  # edge_bands' band
+        g = first[pid] + int(b)
+        r = _crossing_parity(px, py, segs, ptr[g], ptr[g + 1])
         if r == 1:
             return 1
         if r < 0:
@@ -814,7 +880,7 @@ def _inside_point(px, py, s, offset, count, bounds, seg_start, segs):  # pragma:
 
 
 @kernels.jit
-def _contains_kernel(rows, x, y, codes, digit, offset, count, bounds, seg_start, segs, out):  # pragma: no cover
+def _contains_kernel(rows, x, y, codes, digit, offset, count, bounds, bands, out):  # pragma: no cover
     """:func:`_contains_compiled` for (R, K) points, row r in scene ``rows[r]``: 1 inside, 0 outside, -1 undecided."""
     for r in range(x.shape[0]):
         s = rows[r]
@@ -825,7 +891,7 @@ def _contains_kernel(rows, x, y, codes, digit, offset, count, bounds, seg_start,
             elif lab == MASK_OUT:
                 out[r, k] = 0
             else:
-                out[r, k] = _inside_point(x[r, k], y[r, k], s, offset, count, bounds, seg_start, segs)
+                out[r, k] = _inside_point(x[r, k], y[r, k], s, offset, count, bounds, bands)
 
 
 @kernels.jit
