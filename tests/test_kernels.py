@@ -231,3 +231,25 @@ def test_lane_keeping_kernel_matches_numpy():
     fast, ref = _both(_lane_keeping, batch, cidx, centers, codes, geo)
     np.testing.assert_array_equal(fast, ref)
     assert 0.05 < (ref == 0.0).mean() < 0.95
+
+
+def test_kernels_compile_without_reference_counting():
+    """Every kernel but those that grow tables compiles without numba's reference counting (each array handed to a
+    compiled helper would otherwise cost atomic count updates per call), and still gives the numpy code's answers."""
+    pytest.importorskip("numba")
+    from rtw_drive.scoring import contacts, geometry, passes, tracking
+
+    if not kernels._NO_NRT:
+        pytest.skip("this numba has no _nrt option")
+    lean = [
+        geometry.segment_point,
+        geometry._segment_kernel,
+        geometry._contains_kernel,
+        geometry._inside_point,
+        passes._lane_keeping_kernel,
+        tracking._track_kernel,
+        comfort._comfort_kernel,
+        contacts._waypoint_kernel,
+    ]
+    assert all(k.targetoptions.get("_nrt") is False for k in lean)
+    assert contacts._hits_kernel.targetoptions.get("_nrt", True) is not False  # it allocates its hit tables

@@ -75,14 +75,27 @@ def set_backend(name: str) -> str:
     return previous
 
 
+def _accepts_no_nrt() -> bool:
+    """Whether numba takes ``_nrt=False`` (an option it has had since 0.19 but does not document)."""
+    try:
+        from numba.core.cpu import CPUTargetOptions
+    except ImportError:  # pragma: no cover
+        return False
+    return hasattr(CPUTargetOptions, "_nrt")
+
+
+_NO_NRT = {"_nrt": False} if numba is not None and _accepts_no_nrt() else {}
+
+
 def jit(func):
     """``numba.njit(cache=True)`` (no fast-math: IEEE arithmetic in the written order) without numba's reference
     counting, or the function as is. For kernels that allocate no array (numba refuses to compile one that does):
     with reference counting, every array handed to a compiled function costs two atomic count updates per call,
-    which made a point-by-point map test that reads 15 tables 7x slower (``benchmarks/bench_scoring.py``'s LK)."""
+    which made a point-by-point map test that reads 15 tables 7x slower (``benchmarks/bench_scoring.py``'s LK).
+    A numba without the option compiles them with reference counting: the same results, slower."""
     if numba is None:  # pragma: no cover
         return func
-    return numba.njit(cache=True, nogil=True, _nrt=False)(func)
+    return numba.njit(cache=True, nogil=True, **_NO_NRT)(func)
 
 
 def jit_alloc(func):
