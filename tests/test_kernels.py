@@ -107,6 +107,27 @@ def test_contact_hits_match_numpy():
     assert set(ref.ttc_projection.tolist()) == {1, 2, 3}
 
 
+def test_multi_lane_kernel_matches_numpy():
+    """The compiled "in several lanes" test gives shapely's answer on every tracked state of plans far off the
+    human's, and leaves a footprint with a corner on a lane's vertex to shapely."""
+    import shapely
+    from rtw_drive.scoring.batch import _multi_lane_kernel
+    from rtw_drive.scoring.geometry import ego_corners
+
+    batch, cidx, states, _, _ = _wild_tracked(seed=7)
+    rows = np.repeat(cidx, states.shape[1])
+    st = states.reshape(-1, states.shape[-1])[:, :3]
+    fast, ref = _both(batch.multi_lane, rows, st)
+    np.testing.assert_array_equal(fast, ref)
+    assert 0.02 < ref.mean() < 0.98
+    polys, bounds, offset, count = batch._lane_table()
+    corners = np.ascontiguousarray(ego_corners(st[:40]))
+    corners[:, 0] = [shapely.get_coordinates(polys[offset[r]])[1] for r in rows[:40]]  # on a vertex of its scene's lane
+    state = np.empty(40, dtype=np.int8)
+    _multi_lane_kernel(rows[:40].astype(np.int64), corners, offset, count, bounds, batch._lane_bands, state)
+    assert (state == -1).all()
+
+
 def test_waypoint_overlaps_match_numpy():
     from rtw_drive.scoring.passes import open_loop_collisions
 
@@ -237,7 +258,7 @@ def test_kernels_compile_without_reference_counting():
     """Every kernel but those that grow tables compiles without numba's reference counting (each array handed to a
     compiled helper would otherwise cost atomic count updates per call), and still gives the numpy code's answers."""
     pytest.importorskip("numba")
-    from rtw_drive.scoring import contacts, geometry, passes, tracking
+    from rtw_drive.scoring import batch, contacts, geometry, passes, tracking
 
     if not kernels._NO_NRT:
         pytest.skip("this numba has no _nrt option")
@@ -250,6 +271,7 @@ def test_kernels_compile_without_reference_counting():
         tracking._track_kernel,
         comfort._comfort_kernel,
         contacts._waypoint_kernel,
+        batch._multi_lane_kernel,
     ]
     assert all(k.targetoptions.get("_nrt") is False for k in lean)
     assert contacts._hits_kernel.targetoptions.get("_nrt", True) is not False  # it allocates its hit tables

@@ -17,10 +17,15 @@ import numpy as np
 import shapely
 
 from rtw_drive.scenes.scene import N_STATES
+from rtw_drive.scoring import kernels
 from rtw_drive.scoring.geometry import (
+    EdgeBands,
     MaskBank,
     SegmentBank,
+    edge_bands,
     ego_corners,
+    inside_polygon,
+    ring_segments,
     wrap_angle,
 )
 from rtw_drive.scoring.tracking import (
@@ -153,6 +158,7 @@ class Batch:
         self._stacked: dict = {}
         self._near_route: SegmentBank | None = None
         self._lanes: tuple | None = None
+        self._lane_bands: EdgeBands | None = None
         self._red: tuple | None = None
         self._agent_trig: tuple[np.ndarray, np.ndarray] | None = None
         n_s = len(caches)
@@ -281,10 +287,29 @@ class Batch:
     def multi_lane(self, cidx: np.ndarray, states: np.ndarray) -> np.ndarray:
         """For (K,) rows and (K, >=3) rear-axle states: True where the ego is in several lanes at once (NAVSIM's rule:
         more than one lane or lane-connector polygon strictly contains a footprint corner, and no polygon contains
-        all four), all scenes in one vectorised test."""
+        all four), all scenes in one vectorised test. Compiled: row by row, the ray-crossing test of
+        :func:`~rtw_drive.scoring.geometry.inside_polygon` (a row with a corner within rounding of a lane's boundary
+        takes the shapely path)."""
         k = len(cidx)
         if not k:
             return np.zeros(0, dtype=bool)
+        if kernels.backend() == "numba":
+            polys, bounds, offset, count = self._lane_table()
+            if self._lane_bands is None:
+                self._lane_bands = edge_bands(*ring_segments(polys))
+            state = np.empty(k, dtype=np.int8)
+            corners = np.ascontiguousarray(ego_corners(states))  # (K, 4, 2)
+            _multi_lane_kernel(np.asarray(cidx, dtype=np.int64), corners, offset, count, bounds, self._lane_bands, state)
+            out = state == 1
+            left = np.flatnonzero(state < 0)
+            if len(left):
+                out[left] = self._multi_lane_numpy(np.asarray(cidx)[left], states[left])
+            return out
+        return self._multi_lane_numpy(cidx, states)
+
+    def _multi_lane_numpy(self, cidx: np.ndarray, states: np.ndarray) -> np.ndarray:
+        """:meth:`multi_lane` with shapely's ``contains_xy`` on the corners inside a lane's bounds."""
+        k = len(cidx)
         polys, bounds, offset, count = self._lane_table()
         corners = ego_corners(states).reshape(-1, 2)  # (4K, 2)
         scene = np.repeat(cidx, 4)
@@ -299,6 +324,27 @@ class Batch:
         counts = np.zeros((k, int(count.max(initial=0)) or 1), dtype=np.int64)
         np.add.at(counts, (point[inside] // 4, local[inside]), 1)
         return ((counts > 0).sum(axis=1) > 1) & ~(counts == 4).any(axis=1)
+
+
+@kernels.jit
+def _multi_lane_kernel(rows, corners, offset, count, bounds, bands, out):  # pragma: no cover - compiled
+    """:meth:`Batch.multi_lane` row by row: 1 where more than one lane strictly holds a corner and none holds all
+    four, 0 where not, -1 where a corner's test is undecided (on or within rounding of a lane's boundary)."""
+    for i in range(len(rows)):
+        s = rows[i]
+        holding = 0
+        all_four = False
+        undecided = False
+        for lane in range(offset[s], offset[s] + count[s]):
+            inside = 0
+            for j in range(4):
+                r = inside_polygon(corners[i, j, 0], corners[i, j, 1], lane, bounds, bands)
+                if r < 0:
+                    undecided = True
+                inside += r == 1
+            holding += inside > 0
+            all_four = all_four or inside == 4
+        out[i] = -1 if undecided else (1 if holding > 1 and not all_four else 0)
 
 
 _BATCHES: OrderedDict[tuple[int, ...], Batch] = OrderedDict()

@@ -862,16 +862,23 @@ def _inside_kernel(sidx, x, y, offset, count, bounds, bands, out):  # pragma: no
 
 
 @kernels.jit
+def inside_polygon(px, py, pid, bounds, bands):  # pragma: no cover - compiled
+    """Polygon ``pid`` of ``bands`` (:class:`EdgeBands`, ``bounds`` (P, 4) its polygons' bounds): 1 if (px, py) is
+    strictly inside, 0 if not, -1 if it is on or within rounding of its boundary (shapely must say)."""
+    if not (bounds[pid, 0] <= px <= bounds[pid, 2] and bounds[pid, 1] <= py <= bounds[pid, 3]):
+        return 0
+    segs, y0, inv, first, ptr = bands
+    b = min(max(np.floor((py - y0[pid]) * inv[pid]), 0.0), first[pid + 1] - first[pid] - 1)  # edge_bands' band
+    g = first[pid] + int(b)
+    return _crossing_parity(px, py, segs, ptr[g], ptr[g + 1])
+
+
+@kernels.jit
 def _inside_point(px, py, s, offset, count, bounds, bands):  # pragma: no cover - compiled
     """One point of :func:`_inside_kernel`; ``bands``: the polygons' :class:`EdgeBands`."""
-    segs, y0, inv, first, ptr = bands
     res = 0
     for pid in range(offset[s], offset[s] + count[s]):
-        if not (bounds[pid, 0] <= px <= bounds[pid, 2] and bounds[pid, 1] <= py <= bounds[pid, 3]):
-            continue
-        b = min(max(np.floor((py - y0[pid]) * inv[pid]), 0.0), first[pid + 1] - first[pid] - 1)  # edge_bands' band
-        g = first[pid] + int(b)
-        r = _crossing_parity(px, py, segs, ptr[g], ptr[g + 1])
+        r = inside_polygon(px, py, pid, bounds, bands)
         if r == 1:
             return 1
         if r < 0:
