@@ -8,7 +8,9 @@ everything it is built from (docs/scoring.md, all sections).
 - :mod:`~rtw_drive.scoring.metrics`: one sub-score per module, pure functions of arrays;
 - :mod:`~rtw_drive.scoring.batch`: input checks, the gathered view of scene caches and the scene pool
   (:func:`clear_batches`);
-- :mod:`~rtw_drive.scoring.kernels`: the compiled kernels (tracker, comfort) and their numpy fallback;
+- :mod:`~rtw_drive.scoring.kernels`: the numba backend switch for the compiled kernels (tracker, comfort, contacts,
+  map tests, LK) and their numpy fallback;
+- :mod:`~rtw_drive.scoring.contacts`: the ego-agent overlap search of NC, TTC and the open-loop collision test;
 - :mod:`~rtw_drive.scoring.cache`: the per-scene caches (:func:`get_cache`, :func:`clear_cache`);
 - :mod:`~rtw_drive.scoring.passes`: the sub-score passes over tracked states;
 - :mod:`~rtw_drive.scoring.aggregation`: EP, PDMS, EPDMS and the result's keys;

@@ -402,7 +402,7 @@ def edge_bands(segs: np.ndarray, start: np.ndarray) -> EdgeBands:
     height = y1 - y0
     inv = np.where(height > 0.0, n_bands / np.where(height > 0.0, height, 1.0), 0.0)
 
-    def band(y: np.ndarray) -> np.ndarray:  # the kernel's formula (_band_rows)
+    def band(y: np.ndarray) -> np.ndarray:  # the kernel's formula (inside_polygon)
         return np.clip(np.floor((y - y0[owner]) * inv[owner]), 0, n_bands[owner] - 1).astype(np.int64)
 
     lo = band(ylo)
@@ -619,13 +619,13 @@ class MultiMask:
         self.x0, self.y0, self.cell, self.nx, self.ny = first.x0, first.y0, first.cell, first.nx, first.ny
         self.labels = sum(m.labels.astype(np.int16) * 3**j for j, m in enumerate(masks)).astype(np.uint8)
         self.outside_code = sum(MASK_MIXED * 3**j for j in range(len(masks)))
-        self._segments: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._bands: dict[int, EdgeBands] = {}
 
-    def segments(self, which: int) -> EdgeBands:
+    def bands(self, which: int) -> EdgeBands:
         """:func:`edge_bands` of predicate ``which``'s polygons (built on first use; it must have polygons)."""
-        hit = self._segments.get(which)
+        hit = self._bands.get(which)
         if hit is None:
-            hit = self._segments[which] = edge_bands(*ring_segments(self.polygons[which]))
+            hit = self._bands[which] = edge_bands(*ring_segments(self.polygons[which]))
         return hit
 
     def with_mask(self, which: int, mask: GridMask) -> MultiMask:
@@ -638,7 +638,7 @@ class MultiMask:
         out.__dict__.update(self.__dict__)
         out.exact, out.regions, out.polygons = list(self.exact), list(self.regions), list(self.polygons)
         out.exact[which], out.regions[which], out.polygons[which] = mask._exact, mask.region, mask.polygons
-        out._segments = {k: v for k, v in self._segments.items() if k != which}
+        out._bands = {k: v for k, v in self._bands.items() if k != which}
         digit = 3**which
         labels = self.labels.astype(np.int16)
         out.labels = (labels - (labels // digit) % 3 * digit + mask.labels.astype(np.int16) * digit).astype(np.uint8)
@@ -687,7 +687,7 @@ class MaskBank:
                 bounds = shapely.bounds(polys) if len(polys) else np.zeros((0, 4))
                 offset = np.concatenate([[0], np.cumsum(count)[:-1]]).astype(np.int64)
                 # the ring edges by band, for the compiled point-in-polygon test (kept per scene's MultiMask)
-                bands = concat_edge_bands([m.segments(which) for m in self.masks])
+                bands = concat_edge_bands([m.bands(which) for m in self.masks])
                 self._polygon_tables[which] = (polys, np.ascontiguousarray(bounds), offset, count, bands)
         return self._polygon_tables[which]
 
@@ -722,7 +722,7 @@ class MaskBank:
         codes = self.codes(idx, x, y) if codes is None else codes
         if kernels.backend() == "numba" and _rows_form(idx, x, y, codes):
             table = self._polygon_table(which)
-            if table is not None and table[4] is not None:
+            if table is not None:
                 return _contains_compiled(table, which, idx, x, y, codes)
         lab = code_digit(np.ravel(np.broadcast_to(codes, shape)), which)
         out = lab == MASK_IN
@@ -919,14 +919,8 @@ def segment_point(s, px, py, tables):  # pragma: no cover - compiled
     if not (fx >= 0 and fx < nx[s] and fy >= 0 and fy < ny[s]):
         return -1
     c = cell_offset[s] + int(fy) * nx[s] + int(fx)
-    pos, end = key_start[s], key_start[s + 1]  # binary search of the scene's own keys (a short, cache-local range)
-    hi = end
-    while pos < hi:
-        mid = (pos + hi) >> 1
-        if keys[mid] < c:
-            pos = mid + 1
-        else:
-            hi = mid
+    first, end = key_start[s], key_start[s + 1]
+    pos = first + np.searchsorted(keys[first:end], c)  # the scene's own keys: a short, cache-local search
     if pos >= end or keys[pos] != c:
         return 0
     for m in range(count[pos]):
